@@ -74,34 +74,34 @@ def stereo_config(
     source: dict,
 ) -> dict[str, object]:
     left, right, calib = render_pair(cfg, *size, supersample=2 if size[0] <= 800 else 1)
+    # the default (left edge recovered, strips auto), then each change alone
     variants = {
-        edge: Pipeline(calib, MatcherParams(**{**matcher, "left_edge": edge}), roi)
-        for edge in ("pad", "none")
+        "default": {},
+        "left_edge_none": {"left_edge": "none"},
+        "one_strip": {"strips": 1},
     }
-    lr, rr = variants["none"].rectifier.rectify(left, right)
+    pipes = {
+        k: Pipeline(calib, MatcherParams(**{**matcher, **v}), roi) for k, v in variants.items()
+    }
+    lr, rr = pipes["default"].rectifier.rectify(left, right)
     x, y, w, h = roi if roi is not None else (0, 0, *size)
     l_roi, r_roi = (
         np.ascontiguousarray(lr[y : y + h, x : x + w]),
         np.ascontiguousarray(rr[y : y + h, x : x + w]),
     )
     bare = create_matcher(MatcherParams(**matcher))
-    stages: dict[str, dict[str, list[float]]] = {"pad": {}, "none": {}}
+    stages: dict[str, dict[str, list[float]]] = {k: {} for k in variants}
 
-    def run(edge: str) -> Callable[[], None]:
+    def run(name: str) -> Callable[[], None]:
         def f() -> None:
-            res = variants[edge].process(left, right)
+            res = pipes[name].process(left, right)
             for k, v in res.timings_ms.items():
-                stages[edge].setdefault(k, []).append(v)
+                stages[name].setdefault(k, []).append(v)
 
         return f
 
     times = interleave(
-        {
-            "bare": lambda: bare.compute(l_roi, r_roi),
-            "pipeline_pad": run("pad"),
-            "pipeline_none": run("none"),
-        },
-        iterations,
+        {"bare": lambda: bare.compute(l_roi, r_roi), **{k: run(k) for k in variants}}, iterations
     )
     bare_ms = statistics.median(times["bare"])
     out: dict[str, object] = {
@@ -113,10 +113,12 @@ def stereo_config(
         },
         "bare_opencv_ms": round(bare_ms, 2),
     }
-    for edge in ("pad", "none"):
-        med = {k: round(statistics.median(v), 2) for k, v in stages[edge].items()}
-        total = statistics.median(times[f"pipeline_{edge}"])
-        out[f"pipeline_left_edge_{edge}"] = {
+    for k, v in variants.items():
+        med = {s: round(statistics.median(t), 2) for s, t in stages[k].items()}
+        total = statistics.median(times[k])
+        out[f"pipeline_{k}"] = {
+            "changes": v,
+            "strips": pipes[k].matcher.strips,
             "stages_ms": med,
             "total_ms": round(total, 2),
             "ratio_to_bare": round(total / bare_ms, 3),
@@ -160,10 +162,9 @@ def panoramic_config(iterations: int) -> dict[str, object]:
     }
 
 
-def rig_run(seconds: float, workers: int) -> dict[str, object]:
-    rig = ManagedRig(
-        SimRig(name="benchrig", kind="sim"), time.time_ns() - time.monotonic_ns(), workers=workers
-    )
+def rig_run(seconds: float, workers: int, strips: int) -> dict[str, object]:
+    config = SimRig(name="benchrig", kind="sim", matcher={**UAV_MATCHER, "strips": strips})
+    rig = ManagedRig(config, time.time_ns() - time.monotonic_ns(), workers=workers)
     rig.start()
     assert rig.runtime is not None
     time.sleep(3.0)  # past start-up
@@ -175,6 +176,7 @@ def rig_run(seconds: float, workers: int) -> dict[str, object]:
     elapsed = time.monotonic() - t0
     out = {
         "workers": workers,
+        "strips": strips,
         "seconds": round(elapsed, 1),
         "trigger_hz": rt.trigger.rate_hz,
         "pairs_per_s": round((rt.pairer.stats.pairs - pairs0) / elapsed, 2),
@@ -198,7 +200,10 @@ def main() -> None:
     ap.add_argument("--rig-seconds", type=float, default=60.0, help="0 skips the rig runs")
     ap.add_argument("--quick", action="store_true", help="the UAV configuration only")
     ap.add_argument(
-        "--workers", type=int, nargs="+", default=[1, 2], help="processing workers of the rig runs"
+        "--rig-modes",
+        nargs="+",
+        default=["1x2", "2x1", "2x2"],
+        help="rig runs as WORKERSxSTRIPS: pairs matched at once x strips per pair",
     )
     ap.add_argument("--no-configs", action="store_true", help="the rig runs only")
     args = ap.parse_args()
@@ -248,7 +253,8 @@ def main() -> None:
         "configs": configs,
     }
     if args.rig_seconds > 0:
-        report["rig"] = [rig_run(args.rig_seconds, w) for w in args.workers]
+        modes = [tuple(int(v) for v in m.split("x")) for m in args.rig_modes]
+        report["rig"] = [rig_run(args.rig_seconds, w, s) for w, s in modes]
     print(json.dumps(report, indent=2))
 
 

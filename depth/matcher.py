@@ -7,6 +7,11 @@ no match, so an invalid pixel can never pass for a zero disparity.
 
 from __future__ import annotations
 
+import itertools
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
@@ -22,8 +27,9 @@ _MODES = {
 Roi = tuple[int, int, int, int]  # x, y, w, h
 
 
-def create_matcher(p: MatcherParams) -> cv2.StereoMatcher:
-    """The OpenCV matcher for ``p``."""
+def create_matcher(p: MatcherParams, *, speckle: bool = True) -> cv2.StereoMatcher:
+    """The OpenCV matcher for ``p``; ``speckle=False`` leaves speckle filtering
+    to the caller (strips are filtered together, once merged)."""
     if p.algorithm == "bm":
         bm = cv2.StereoBM_create(numDisparities=p.num_disparities, blockSize=p.block_size)
         bm.setMinDisparity(p.min_disparity)
@@ -36,7 +42,7 @@ def create_matcher(p: MatcherParams) -> cv2.StereoMatcher:
         bm.setPreFilterCap(min(p.pre_filter_cap, 63))
         bm.setTextureThreshold(p.texture_threshold)
         bm.setUniquenessRatio(p.uniqueness_ratio)
-        bm.setSpeckleWindowSize(p.speckle_window_size)
+        bm.setSpeckleWindowSize(p.speckle_window_size if speckle else 0)
         bm.setSpeckleRange(p.speckle_range)
         bm.setDisp12MaxDiff(p.disp12_max_diff)
         return bm
@@ -49,10 +55,55 @@ def create_matcher(p: MatcherParams) -> cv2.StereoMatcher:
         disp12MaxDiff=p.disp12_max_diff,
         preFilterCap=p.pre_filter_cap,
         uniquenessRatio=p.uniqueness_ratio,
-        speckleWindowSize=p.speckle_window_size,
+        speckleWindowSize=p.speckle_window_size if speckle else 0,
         speckleRange=p.speckle_range,
         mode=_MODES[p.mode],
     )
+
+
+@dataclass(frozen=True)
+class Strip:
+    """Rows ``[start, stop)`` go into OpenCV; rows ``[out_start, out_stop)`` of
+    the band are kept from its result."""
+
+    start: int
+    stop: int
+    out_start: int
+    out_stop: int
+
+
+def single_threaded(p: MatcherParams) -> bool:
+    """OpenCV runs StereoSGBM modes sgbm and hh in one thread (3way, hh4 and
+    StereoBM have their own parallel loops)."""
+    return p.algorithm == "sgbm" and p.mode in ("sgbm", "hh")
+
+
+def plan_strips(rows: int, strips: int, p: MatcherParams) -> list[Strip]:
+    """Split ``rows`` rows into at most ``strips`` strips of equal work.
+
+    Why this is exact enough: in mode sgbm (one pass, top to bottom) a row
+    depends only on the rows above it plus half a block, the 3x3 prefilter
+    and the 3x3 median below, so the first strip is exact and each later one
+    starts ``strip_overlap`` rows early, by which the path costs from above
+    have settled (on the sim scenes, 16 rows leave about 60 of 180k pixels
+    1/8 px off and 32 rows a few 1/16 px off; from 48, the default, the result
+    is the one-strip result). Mode hh also runs bottom to top, so strips
+    overlap on both sides. Fewer strips are used when a strip would keep
+    fewer rows than it recomputes."""
+    tail = p.block_size // 2 + 2  # half a block, the prefilter's and the median's rows
+    before = p.strip_overlap + tail
+    after = tail + (p.strip_overlap if p.mode == "hh" else 0)
+    for n in range(max(1, strips), 0, -1):
+        work = (rows + (n - 1) * (before + after)) / n  # input rows per strip
+        keep = [work - (before if i else 0) - (after if i < n - 1 else 0) for i in range(n)]
+        if n == 1 or min(keep) >= before + after:
+            break
+    bounds = [round(float(b)) for b in np.cumsum([0.0, *keep])]
+    bounds[-1] = rows
+    return [
+        Strip(a - before if i else 0, b + after if i < n - 1 else rows, a, b)
+        for i, (a, b) in enumerate(itertools.pairwise(bounds))
+    ]
 
 
 class Matcher:
@@ -68,18 +119,35 @@ class Matcher:
     disparity whenever their partner's block is inside the image
     (d <= column - block_size // 2); a disparity that would reach into the
     padding is discarded.
+
+    Strips: OpenCV matches SGBM modes sgbm and hh in one thread, so the rows
+    are split into ``strips`` strips (``auto``: one per core) matched at once,
+    each by its own OpenCV matcher (OpenCV releases the GIL); speckles are
+    filtered once over the merged result, as OpenCV would.
     """
 
-    def __init__(self, params: MatcherParams, roi: Roi | None = None) -> None:
+    def __init__(
+        self, params: MatcherParams, roi: Roi | None = None, *, cores: int | None = None
+    ) -> None:
+        """``cores``: how many cores ``strips: auto`` may use (default: all; a
+        rig matching several pairs at once gives each worker its share)."""
         self.params = params
         self.roi = roi
-        self._matcher = create_matcher(params)
         self.num_disparities = params.num_disparities
+        if params.strips == "auto":
+            cores = cores if cores is not None else (os.cpu_count() or 1)
+            self.strips = max(1, cores) if single_threaded(params) else 1
+        else:
+            self.strips = params.strips
+        self._matcher = create_matcher(params)
+        self._strip_matchers: list[cv2.StereoMatcher] = []
+        self._pool: ThreadPoolExecutor | None = None
 
     def set_num_disparities(self, n: int) -> None:
         """Change the search range in place (adaptive range); cheap in OpenCV."""
         if n != self.num_disparities:
-            self._matcher.setNumDisparities(n)
+            for m in (self._matcher, *self._strip_matchers):
+                m.setNumDisparities(n)
             self.num_disparities = n
 
     @property
@@ -102,13 +170,44 @@ class Matcher:
         if extra > 0:
             lv = cv2.copyMakeBorder(lv, 0, 0, extra, 0, cv2.BORDER_REPLICATE)
             rv = cv2.copyMakeBorder(rv, 0, 0, extra, 0, cv2.BORDER_REPLICATE)
-        disp = fixed_to_float(self._matcher.compute(lv, rv), self.params.min_disparity)[:, pad:]
+        disp = fixed_to_float(self._compute_fixed(lv, rv), self.params.min_disparity)[:, pad:]
         if extra > 0:
             # the partner must lie inside the real image, with its whole block
             reach = np.arange(x1 - x0, dtype=np.float32) + real - self.params.block_size // 2
             with np.errstate(invalid="ignore"):
                 disp[disp > reach[None, :]] = np.nan
         return disp
+
+    def _compute_fixed(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """OpenCV's 16x fixed-point disparity of two views, strip by strip."""
+        plan = plan_strips(left.shape[0], self.strips, self.params)
+        if len(plan) == 1:
+            return self._matcher.compute(left, right)
+        while len(self._strip_matchers) < len(plan):
+            m = create_matcher(self.params, speckle=False)
+            m.setNumDisparities(self.num_disparities)
+            self._strip_matchers.append(m)
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.strips - 1, thread_name_prefix="rigsync-strip")
+        jobs = [
+            self._pool.submit(m.compute, left[s.start : s.stop], right[s.start : s.stop])
+            for m, s in zip(self._strip_matchers[1:], plan[1:], strict=False)
+        ]
+        parts = [
+            self._strip_matchers[0].compute(
+                left[plan[0].start : plan[0].stop], right[plan[0].start : plan[0].stop]
+            )
+        ]
+        parts += [j.result() for j in jobs]
+        out = np.empty(left.shape[:2], dtype=np.int16)
+        for s, part in zip(plan, parts, strict=True):
+            out[s.out_start : s.out_stop] = part[s.out_start - s.start : s.out_stop - s.start]
+        p = self.params
+        if p.speckle_window_size > 0:
+            cv2.filterSpeckles(
+                out, (p.min_disparity - 1) * 16, p.speckle_window_size, 16 * p.speckle_range
+            )
+        return out
 
     def compute(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """Disparity in pixels (float32, NaN = no match), the size of ``left``;

@@ -47,11 +47,12 @@ class PanoramicPipeline:
         homographies: tuple[np.ndarray, np.ndarray] | None = None,
         vfov_deg: float = 60.0,
         frame_prefix: str = "panoramic",
+        cores: int | None = None,
     ) -> None:
         self.range_curve = range_curve
         self.matcher_params = matcher or MatcherParams(**PANORAMIC_MATCHER)
         self.scan = scan or ScanParams(hor_angle_deg=179.999, ver_angle_deg=vfov_deg * 0.999)
-        self.matcher = Matcher(self.matcher_params)
+        self.matcher = Matcher(self.matcher_params, cores=cores)
         self.homographies = homographies
         self.vfov_deg = vfov_deg
         self.frame_h = f"{frame_prefix}_scan_horizontal"

@@ -90,6 +90,11 @@ class MatcherParams(BaseModel):
     # the band OpenCV leaves blind at the left edge (min_disparity + num_disparities
     # columns): "pad" recovers it by matching on views padded on the left
     left_edge: Literal["pad", "none"] = "pad"
+    # SGBM modes sgbm and hh run in one thread inside OpenCV: match the rows in
+    # this many strips at once ("auto": one per core), each strip starting
+    # strip_overlap rows early so the dynamic-programming paths settle first
+    strips: Annotated[int, Field(ge=1, le=64)] | Literal["auto"] = "auto"
+    strip_overlap: Annotated[int, Field(ge=0, le=512)] = 48
     # widen / narrow num_disparities with the scene, in steps of 16 (see depth.adaptive)
     adaptive: bool = False
     adaptive_min: int = 16

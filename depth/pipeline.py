@@ -97,10 +97,12 @@ class Pipeline:
         alpha: float = 0.0,
         range_curve: RangeCurve | None = None,
         adaptive: AdaptiveRange | None = None,
+        cores: int | None = None,
     ) -> None:
         """``calibration`` may be a loader called with the image size of the
         first pair, for files that do not record it; ``roi="uav"`` is the UAV
-        rig's band of rows for whatever size the images turn out to be."""
+        rig's band of rows for whatever size the images turn out to be;
+        ``cores`` is how many cores the matcher may use at once (all by default)."""
         self.matcher_params = matcher or MatcherParams()
         self.scan = scan or ScanParams()
         self.range_curve = range_curve
@@ -109,7 +111,7 @@ class Pipeline:
         self.frame_v = f"{frame_prefix}_scan_vertical"
         self._roi_spec = roi
         self.roi: Roi | None = None if isinstance(roi, str) else roi
-        self.matcher = Matcher(self.matcher_params, self.roi)
+        self.matcher = Matcher(self.matcher_params, self.roi, cores=cores)
         m = self.matcher_params
         if adaptive is None and m.adaptive:
             adaptive = AdaptiveRange(m.min_disparity, m.adaptive_min, m.num_disparities)

@@ -10,6 +10,7 @@ the service never dies of a device.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -177,6 +178,11 @@ class ManagedRig:
             else None
         )
 
+        # each worker matches its own pairs: split the cores between them. Two
+        # workers of one strip each sustain more pairs per second than one
+        # worker of two strips on two cores (benchmarks/pipeline.py, rig runs)
+        cores = max(1, (os.cpu_count() or 1) // self.workers)
+
         def make_pipeline() -> Pipeline:
             return Pipeline(
                 calibration,
@@ -186,6 +192,7 @@ class ManagedRig:
                 frame_prefix=self.name,
                 range_curve=curve,
                 adaptive=adaptive,
+                cores=cores,
             )
 
         self._make_pipeline = make_pipeline
@@ -231,6 +238,7 @@ class ManagedRig:
     def _watch_obstacles(self) -> None:
         """Cluster the newest result's cloud whenever the last clustering is
         done: the rate adapts to the machine and the pipeline never waits."""
+        lower_priority()
         params = self.config.obstacles
         tracker = ObstacleTracker(params)
         notifier = None
@@ -257,7 +265,12 @@ class ManagedRig:
     def _watch_rectification(self) -> None:
         """Every few seconds, how far apart the rows of the newest pair are
         (feature matches after rectification): the rig's
-        ``rectification_error_px``. A rising figure means the mounts moved."""
+        ``rectification_error_px``. A rising figure means the mounts moved.
+
+        A check costs 0.6 s of CPU (SIFT on both full views); at normal
+        priority it held the pipeline up long enough to drop pairs, so this
+        thread runs at the lowest priority and takes only idle time."""
+        lower_priority()
         wait = 2.0
         while not self._stop.wait(wait):
             wait = self.RECTIFICATION_CHECK_S
@@ -339,6 +352,15 @@ class ManagedRig:
 
     def stage_summary(self) -> dict[str, float]:
         return {k: float(np.median(v)) for k, v in self._stage_ms.items() if v}
+
+
+def lower_priority() -> None:
+    """Give the calling thread the lowest scheduling priority (Linux schedules
+    threads on their own, so this leaves the rest of the process alone)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+    except (AttributeError, OSError) as exc:  # no per-thread priorities here
+        log.debug("cannot lower the priority of %s: %s", threading.current_thread().name, exc)
 
 
 class RigManager:

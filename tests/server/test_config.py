@@ -120,7 +120,8 @@ CASES = [
         False,
         "4: rigs[0].matcher.blocksize: unknown key; expected one of: algorithm, mode, channels, "
         "min_disparity, num_disparities, block_size, p1, p2, disp12_max_diff, pre_filter_cap, "
-        "uniqueness_ratio, speckle_window_size, speckle_range, left_edge, adaptive, adaptive_min, "
+        "uniqueness_ratio, speckle_window_size, speckle_range, left_edge, strips, strip_overlap, "
+        "adaptive, adaptive_min, "
         "pre_filter_type, pre_filter_size, "
         "texture_threshold",
     ),

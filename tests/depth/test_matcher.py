@@ -1,0 +1,115 @@
+"""The matcher's strips: rows matched in parallel must give what one OpenCV
+call gives, and the strip count must follow the mode and the cores."""
+
+from __future__ import annotations
+
+import functools
+import itertools
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from depth.matcher import Matcher, plan_strips
+from depth.params import PANORAMIC_MATCHER, UAV_MATCHER, ZED_MATCHER, MatcherParams
+from depth.pipeline import Pipeline
+from drivers.sim import SimConfig
+
+from .test_accuracy import ROI, Rendered
+
+
+@functools.cache
+def rectified_band() -> tuple[np.ndarray, np.ndarray]:
+    scene = Rendered(SimConfig())
+    rectifier = Pipeline(scene.calib, roi=ROI).rectifier
+    assert rectifier is not None
+    return rectifier.rectify(*scene.pair(0.0), rows=(ROI[1], ROI[1] + ROI[3]))
+
+
+def band_disparity(**changes: object) -> np.ndarray:
+    left, right = rectified_band()
+    params = MatcherParams(**{**UAV_MATCHER, **changes})
+    return Matcher(params).compute_band(left, right, 0, left.shape[1])
+
+
+def differing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return ~((a == b) | (np.isnan(a) & np.isnan(b)))
+
+
+@pytest.mark.parametrize("mode", ["sgbm", "hh"])
+@pytest.mark.parametrize("left_edge", ["pad", "none"])
+def test_two_strips_give_what_one_opencv_call_gives(mode: str, left_edge: str) -> None:
+    one = band_disparity(mode=mode, left_edge=left_edge, strips=1)
+    two = band_disparity(mode=mode, left_edge=left_edge, strips=2)
+    assert np.isfinite(one).mean() > 0.8
+    assert not differing(one, two).any()
+
+
+def test_the_overlap_is_what_makes_strips_exact() -> None:
+    """Without the warm-up rows, the rows below the split start their paths
+    from nothing and come out different: the test above could fail."""
+    one = band_disparity(strips=1)
+    bare = band_disparity(strips=2, strip_overlap=0)
+    rows = np.nonzero(differing(one, bare).any(axis=1))[0]
+    split = plan_strips(one.shape[0], 2, MatcherParams(**UAV_MATCHER, strip_overlap=0))[1]
+    assert rows.size > 0
+    assert rows.min() >= split.out_start  # the first strip is exact by construction
+
+
+def test_a_narrowed_range_reaches_every_strip() -> None:
+    left, right = rectified_band()
+    m = Matcher(MatcherParams(**UAV_MATCHER, strips=2))
+    m.compute_band(left, right, 0, left.shape[1])
+    m.set_num_disparities(32)
+    narrowed = m.compute_band(left, right, 0, left.shape[1])
+    assert not differing(narrowed, band_disparity(num_disparities=32, strips=1)).any()
+
+
+@pytest.mark.parametrize("mode", ["sgbm", "hh"])
+@pytest.mark.parametrize("rows", [240, 241, 1920])
+@pytest.mark.parametrize("strips", [2, 3, 8])
+def test_strip_plans_cover_every_row_once_with_their_context(
+    mode: str, rows: int, strips: int
+) -> None:
+    p = MatcherParams(**{**UAV_MATCHER, "mode": mode})
+    plan = plan_strips(rows, strips, p)
+    assert plan[0].out_start == 0 and plan[-1].out_stop == rows
+    for a, b in itertools.pairwise(plan):
+        assert a.out_stop == b.out_start
+    tail = p.block_size // 2 + 2
+    for i, s in enumerate(plan):
+        assert 0 <= s.start <= s.out_start < s.out_stop <= s.stop <= rows
+        if i > 0:
+            assert s.out_start - s.start == p.strip_overlap + tail
+        if i < len(plan) - 1:
+            assert s.stop - s.out_stop == tail + (p.strip_overlap if mode == "hh" else 0)
+    work = [s.stop - s.start for s in plan]
+    assert max(work) - min(work) <= 1  # equal work, so no strip waits on another
+
+
+def test_short_bands_use_fewer_strips() -> None:
+    """A strip that would keep fewer rows than it recomputes is not worth it."""
+    p = MatcherParams(**UAV_MATCHER)
+    assert len(plan_strips(240, 8, p)) == 3
+    assert len(plan_strips(60, 2, p)) == 1
+
+
+@pytest.mark.parametrize(
+    ("params", "cores", "expected"),
+    [
+        (UAV_MATCHER, 4, 4),  # mode sgbm: one OpenCV thread, so one strip per core
+        (UAV_MATCHER, 1, 1),
+        ({**UAV_MATCHER, "mode": "3way"}, 4, 1),  # OpenCV parallelizes 3way itself
+        (PANORAMIC_MATCHER, 2, 2),  # mode hh
+        (ZED_MATCHER, 4, 1),  # StereoBM runs in parallel inside OpenCV
+        ({**UAV_MATCHER, "strips": 3}, 1, 3),  # explicit counts are kept
+    ],
+)
+def test_auto_strips_follow_the_mode_and_the_cores(params: dict, cores: int, expected: int) -> None:
+    assert Matcher(MatcherParams(**params), cores=cores).strips == expected
+
+
+@pytest.mark.parametrize("value", [0, -1, 65, "many"])
+def test_bad_strip_counts_are_refused_by_name(value: object) -> None:
+    with pytest.raises(ValidationError, match="strips"):
+        MatcherParams(strips=value)
