@@ -93,7 +93,7 @@ class MatcherParams(BaseModel):
     # SGBM modes sgbm and hh run in one thread inside OpenCV: match the rows in
     # this many strips at once ("auto": one per core), each strip starting
     # strip_overlap rows early so the dynamic-programming paths settle first
-    strips: Annotated[int, Field(ge=1, le=64)] | Literal["auto"] = "auto"
+    strips: int | Literal["auto"] = "auto"
     strip_overlap: Annotated[int, Field(ge=0, le=512)] = 48
     # widen / narrow num_disparities with the scene, in steps of 16 (see depth.adaptive)
     adaptive: bool = False
@@ -111,6 +111,13 @@ class MatcherParams(BaseModel):
         if v % 16:
             raise ValueError(f"must be divisible by 16, got {v}")
         return v
+
+    @field_validator("strips", mode="before")
+    @classmethod
+    def _strips(cls, v: object) -> object:
+        if v == "auto" or (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 64):
+            return v
+        raise ValueError(f"must be 'auto' or a whole number in 1..64, got {v!r}")
 
     @field_validator("block_size")
     @classmethod

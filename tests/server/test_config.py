@@ -114,6 +114,13 @@ CASES = [
         False,
         "4: rigs[0].scan.reducer: must be 'mode', 'min' or 'median', got 'max'",
     ),
+    ("matcher: {strips: 2, strip_overlap: 16}", "sim", True, None),
+    (
+        "matcher: {strips: 0}",
+        "sim",
+        False,
+        "4: rigs[0].matcher.strips: must be 'auto' or a whole number in 1..64, got 0",
+    ),
     (
         "matcher: {blocksize: 5}",
         "sim",
