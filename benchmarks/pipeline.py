@@ -6,10 +6,12 @@ configurations, and the threaded rig's sustained throughput.
    on the same rectified input, interleaved in one loop so both see the same
    machine state; per-stage medians and the ratio, beside the figure the
    source reported for that configuration.
+   Variants: the default (left edge recovered, rows matched in strips on all
+   cores), the left edge left blind, and one strip (one OpenCV call).
 2. ``rig``: the simulated UAV rig through the real runtime (capture, pairing
-   and processing threads) for ``--rig-seconds``, once with one processing
-   worker (OpenCV's own threads inside each SGBM call) and once with two
-   (two pairs matched at once): pairs per second, pipeline drops and
+   and processing threads) for ``--rig-seconds`` in each ``--rig-modes``
+   WORKERSxSTRIPS: pairs matched at once, and strips per pair (2x1 is the
+   rig's default on two cores): pairs per second, pipeline drops and
    trigger -> scans latency.
 
 Prints one JSON object.
@@ -30,7 +32,7 @@ import numpy as np
 
 from calibration.model import StereoCalibration
 from calibration.range_curve import fit_range_curve
-from depth.matcher import create_matcher
+from depth.matcher import Matcher, create_matcher
 from depth.panoramic import PanoramicPipeline, rotate_in
 from depth.params import PANORAMIC_MATCHER, UAV_MATCHER, ZED_MATCHER, MatcherParams
 from depth.pipeline import Pipeline
@@ -75,11 +77,12 @@ def stereo_config(
 ) -> dict[str, object]:
     left, right, calib = render_pair(cfg, *size, supersample=2 if size[0] <= 800 else 1)
     # the default (left edge recovered, strips auto), then each change alone
-    variants = {
+    variants: dict[str, dict[str, object]] = {
         "default": {},
         "left_edge_none": {"left_edge": "none"},
-        "one_strip": {"strips": 1},
     }
+    if Matcher(MatcherParams(**matcher)).strips > 1:
+        variants["one_strip"] = {"strips": 1}
     pipes = {
         k: Pipeline(calib, MatcherParams(**{**matcher, **v}), roi) for k, v in variants.items()
     }
@@ -90,20 +93,6 @@ def stereo_config(
         np.ascontiguousarray(rr[y : y + h, x : x + w]),
     )
     bare = create_matcher(MatcherParams(**matcher))
-    stages: dict[str, dict[str, list[float]]] = {k: {} for k in variants}
-
-    def run(name: str) -> Callable[[], None]:
-        def f() -> None:
-            res = pipes[name].process(left, right)
-            for k, v in res.timings_ms.items():
-                stages[name].setdefault(k, []).append(v)
-
-        return f
-
-    times = interleave(
-        {"bare": lambda: bare.compute(l_roi, r_roi), **{k: run(k) for k in variants}}, iterations
-    )
-    bare_ms = statistics.median(times["bare"])
     out: dict[str, object] = {
         "config": name,
         "image": list(size),
@@ -111,19 +100,8 @@ def stereo_config(
         "matcher": {
             k: matcher[k] for k in ("algorithm", "min_disparity", "num_disparities", "block_size")
         },
-        "bare_opencv_ms": round(bare_ms, 2),
+        **compare(lambda: bare.compute(l_roi, r_roi), pipes, variants, (left, right), iterations),
     }
-    for k, v in variants.items():
-        med = {s: round(statistics.median(t), 2) for s, t in stages[k].items()}
-        total = statistics.median(times[k])
-        out[f"pipeline_{k}"] = {
-            "changes": v,
-            "strips": pipes[k].matcher.strips,
-            "stages_ms": med,
-            "total_ms": round(total, 2),
-            "ratio_to_bare": round(total / bare_ms, 3),
-            "fps": round(1000 / total, 1),
-        }
     out["source_reported"] = source
     return out
 
@@ -138,28 +116,58 @@ def panoramic_config(iterations: int) -> dict[str, object]:
         ).render(0.0)
         images.append((radiance * 200).astype(np.uint8))
     curve = fit_range_curve([10.0, 20.0, 40.0], [9.0, 4.5, 2.25], "inverse")
-    pipe = PanoramicPipeline(curve, vfov_deg=60.0)
+    pipes = {
+        "default": PanoramicPipeline(curve, vfov_deg=60.0),
+        "one_strip": PanoramicPipeline(
+            curve, MatcherParams(**PANORAMIC_MATCHER, strips=1), vfov_deg=60.0
+        ),
+    }
     a, b = rotate_in(images[0]), rotate_in(images[1])
     bare = create_matcher(MatcherParams(**PANORAMIC_MATCHER))
-    stages: dict[str, list[float]] = {}
-
-    def ours() -> None:
-        for k, v in pipe.process(*images).timings_ms.items():
-            stages.setdefault(k, []).append(v)
-
-    times = interleave({"bare": lambda: bare.compute(a, b), "pipeline": ours}, iterations)
-    bare_ms, total = statistics.median(times["bare"]), statistics.median(times["pipeline"])
+    variants: dict[str, dict[str, object]] = {"default": {}, "one_strip": {"strips": 1}}
     return {
         "config": "panoramic 1920x320 equirectangular, rotated, SGBM full DP -39+96 block 5",
-        "bare_opencv_ms": round(bare_ms, 2),
-        "pipeline": {
-            "stages_ms": {k: round(statistics.median(v), 2) for k, v in stages.items()},
-            "total_ms": round(total, 2),
-            "ratio_to_bare": round(total / bare_ms, 3),
-            "fps": round(1000 / total, 2),
-        },
+        **compare(lambda: bare.compute(a, b), pipes, variants, tuple(images), iterations),
         "source_reported": {"fps": 1.56},
     }
+
+
+def compare(
+    bare: Callable[[], object],
+    pipes: dict[str, Pipeline | PanoramicPipeline],
+    variants: dict[str, dict[str, object]],
+    pair: tuple[np.ndarray, np.ndarray],
+    iterations: int,
+) -> dict[str, object]:
+    """Bare OpenCV and each pipeline variant, interleaved: medians, per-stage
+    medians and each variant's ratio to bare: the median of the per-iteration
+    ratios, since bare and pipeline run back to back there and the machine's
+    drift (here up to 30 % between minutes) cancels out."""
+    stages: dict[str, dict[str, list[float]]] = {k: {} for k in pipes}
+
+    def run(name: str) -> Callable[[], None]:
+        def f() -> None:
+            for k, v in pipes[name].process(*pair).timings_ms.items():
+                stages[name].setdefault(k, []).append(v)
+
+        return f
+
+    times = interleave({"bare": bare, **{k: run(k) for k in pipes}}, iterations)
+    bare_ms = statistics.median(times["bare"])
+    out: dict[str, object] = {"bare_opencv_ms": round(bare_ms, 2)}
+    for k, pipe in pipes.items():
+        total = statistics.median(times[k])
+        out[f"pipeline_{k}"] = {
+            "changes": variants[k],
+            "strips": pipe.matcher.strips,
+            "stages_ms": {s: round(statistics.median(t), 2) for s, t in stages[k].items()},
+            "total_ms": round(total, 2),
+            "ratio_to_bare": round(
+                statistics.median(a / b for a, b in zip(times[k], times["bare"], strict=True)), 3
+            ),
+            "fps": round(1000 / total, 2),
+        }
+    return out
 
 
 def rig_run(seconds: float, workers: int, strips: int) -> dict[str, object]:
@@ -196,13 +204,13 @@ def rig_run(seconds: float, workers: int, strips: int) -> dict[str, object]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--iterations", type=int, default=60)
+    ap.add_argument("--iterations", type=int, default=100)
     ap.add_argument("--rig-seconds", type=float, default=60.0, help="0 skips the rig runs")
     ap.add_argument("--quick", action="store_true", help="the UAV configuration only")
     ap.add_argument(
         "--rig-modes",
         nargs="+",
-        default=["1x2", "2x1", "2x2"],
+        default=["2x1", "1x2", "1x1"],
         help="rig runs as WORKERSxSTRIPS: pairs matched at once x strips per pair",
     )
     ap.add_argument("--no-configs", action="store_true", help="the rig runs only")

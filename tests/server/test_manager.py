@@ -54,3 +54,33 @@ def test_obstacle_thread_sends_persisted_obstacles_over_udp() -> None:
     assert doc["nearest"]["range_m"] == pytest.approx(4.0, rel=0.03)
     assert doc["obstacles"][0]["id"] >= 1  # tracked: it persisted two pairs
     assert set(doc["stamp"]) == {"sec", "nanosec"}
+
+
+def test_watchers_run_at_the_lowest_priority_and_workers_do_not() -> None:
+    """The rectification check (0.6 s of SIFT) dropped pairs at normal
+    priority; the watchers must yield to the processing workers."""
+    import os
+    import threading
+    import time
+
+    from server.manager import ManagedRig
+
+    managed = ManagedRig(
+        SimRig(name="nice", kind="sim", obstacles={"enabled": True}),
+        time.time_ns() - time.monotonic_ns(),
+    )
+    managed.start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            threads = {t.name: t.native_id for t in threading.enumerate()}
+            watchers = [threads.get("nice-rectification"), threads.get("nice-obstacles")]
+            workers = [tid for name, tid in threads.items() if name.startswith("nice-process")]
+            if all(watchers) and workers and managed.latest is not None:
+                break
+            time.sleep(0.05)
+        base = os.getpriority(os.PRIO_PROCESS, 0)
+        assert [os.getpriority(os.PRIO_PROCESS, tid) for tid in watchers] == [19, 19]
+        assert {os.getpriority(os.PRIO_PROCESS, tid) for tid in workers} == {base}
+    finally:
+        managed.stop()
