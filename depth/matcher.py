@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .params import MatcherParams
+from .params import MatcherParams, single_threaded
 
 _MODES = {
     "sgbm": cv2.StereoSGBM_MODE_SGBM,
@@ -70,12 +70,6 @@ class Strip:
     stop: int
     out_start: int
     out_stop: int
-
-
-def single_threaded(p: MatcherParams) -> bool:
-    """OpenCV runs StereoSGBM modes sgbm and hh in one thread (3way, hh4 and
-    StereoBM have their own parallel loops)."""
-    return p.algorithm == "sgbm" and p.mode in ("sgbm", "hh")
 
 
 def plan_strips(rows: int, strips: int, p: MatcherParams) -> list[Strip]:
@@ -136,7 +130,7 @@ class Matcher:
         self.num_disparities = params.num_disparities
         if params.strips == "auto":
             cores = cores if cores is not None else (os.cpu_count() or 1)
-            self.strips = max(1, cores) if single_threaded(params) else 1
+            self.strips = max(1, cores) if single_threaded(params.algorithm, params.mode) else 1
         else:
             self.strips = params.strips
         self._matcher = create_matcher(params)

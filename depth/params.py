@@ -63,6 +63,13 @@ def uav_roi(width: int, height: int) -> tuple[int, int, int, int]:
     return 0, height // 4, width, height // 2
 
 
+def single_threaded(algorithm: str | None, mode: str | None) -> bool:
+    """OpenCV runs StereoSGBM modes sgbm and hh in one thread (3way, hh4 and
+    StereoBM have their own parallel loops, whose results depend on the
+    image height)."""
+    return algorithm == "sgbm" and mode in ("sgbm", "hh")
+
+
 def _in_open_interval(value: float, lo: float, hi: float) -> float:
     if not lo < value < hi:
         raise ValueError(f"must be in ({lo:g}, {hi:g}), got {value:g}")
@@ -114,10 +121,16 @@ class MatcherParams(BaseModel):
 
     @field_validator("strips", mode="before")
     @classmethod
-    def _strips(cls, v: object) -> object:
-        if v == "auto" or (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 64):
-            return v
-        raise ValueError(f"must be 'auto' or a whole number in 1..64, got {v!r}")
+    def _strips(cls, v: object, info: ValidationInfo) -> object:
+        if v != "auto" and not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 64):
+            raise ValueError(f"must be 'auto' or a whole number in 1..64, got {v!r}")
+        algorithm, mode = info.data.get("algorithm"), info.data.get("mode")
+        if v not in ("auto", 1) and not single_threaded(algorithm, mode):
+            what = "StereoBM" if algorithm == "bm" else f"SGBM mode {mode}"
+            raise ValueError(
+                f"must be 'auto' or 1 for {what}, which OpenCV already runs on all cores; got {v}"
+            )
+        return v
 
     @field_validator("block_size")
     @classmethod

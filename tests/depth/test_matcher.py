@@ -113,3 +113,11 @@ def test_auto_strips_follow_the_mode_and_the_cores(params: dict, cores: int, exp
 def test_bad_strip_counts_are_refused_by_name(value: object) -> None:
     with pytest.raises(ValidationError, match="strips"):
         MatcherParams(strips=value)
+
+
+@pytest.mark.parametrize(
+    ("params", "what"), [({"mode": "3way"}, "SGBM mode 3way"), (ZED_MATCHER, "StereoBM")]
+)
+def test_strips_are_refused_where_opencv_runs_its_own_stripes(params: dict, what: str) -> None:
+    with pytest.raises(ValidationError, match=f"must be 'auto' or 1 for {what}"):
+        MatcherParams(**{**params, "strips": 2})
