@@ -178,10 +178,7 @@ class ManagedRig:
             else None
         )
 
-        # each worker matches its own pairs: split the cores between them. Two
-        # workers of one strip each sustain more pairs per second than one
-        # worker of two strips on two cores (benchmarks/pipeline.py, rig runs)
-        cores = max(1, (os.cpu_count() or 1) // self.workers)
+        cores = worker_cores(self.workers)
 
         def make_pipeline() -> Pipeline:
             return Pipeline(
@@ -352,6 +349,14 @@ class ManagedRig:
 
     def stage_summary(self) -> dict[str, float]:
         return {k: float(np.median(v)) for k, v in self._stage_ms.items() if v}
+
+
+def worker_cores(workers: int) -> int:
+    """The cores each of ``workers`` processing workers may match on: each
+    worker matches its own pairs, so they split the cores. (On two cores, two
+    workers of one strip each sustain more pairs per second than one worker
+    of two strips: benchmarks/pipeline.py, rig runs.)"""
+    return max(1, (os.cpu_count() or 1) // workers)
 
 
 def lower_priority() -> None:

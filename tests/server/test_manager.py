@@ -1,11 +1,18 @@
-"""A rig whose devices cannot be opened is reported, and the service stays up."""
+"""The rig manager: a rig whose devices cannot be opened is reported and the
+service stays up; the watcher threads yield to the workers; the workers
+split the cores."""
 
 from __future__ import annotations
 
+import os
+import time
+
+import pytest
 from fastapi.testclient import TestClient
 
 from server.app import create_app
 from server.config import ConfigFile, SimRig, UEyePairRig
+from server.manager import ManagedRig, worker_cores
 
 
 def test_rig_without_drivers_fails_alone() -> None:
@@ -27,11 +34,6 @@ def test_rig_without_drivers_fails_alone() -> None:
 def test_obstacle_thread_sends_persisted_obstacles_over_udp() -> None:
     import json
     import socket
-    import time
-
-    import pytest
-
-    from server.manager import ManagedRig
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
@@ -59,11 +61,7 @@ def test_obstacle_thread_sends_persisted_obstacles_over_udp() -> None:
 def test_watchers_run_at_the_lowest_priority_and_workers_do_not() -> None:
     """The rectification check (0.6 s of SIFT) dropped pairs at normal
     priority; the watchers must yield to the processing workers."""
-    import os
     import threading
-    import time
-
-    from server.manager import ManagedRig
 
     managed = ManagedRig(
         SimRig(name="nice", kind="sim", obstacles={"enabled": True}),
@@ -82,5 +80,17 @@ def test_watchers_run_at_the_lowest_priority_and_workers_do_not() -> None:
         base = os.getpriority(os.PRIO_PROCESS, 0)
         assert [os.getpriority(os.PRIO_PROCESS, tid) for tid in watchers] == [19, 19]
         assert {os.getpriority(os.PRIO_PROCESS, tid) for tid in workers} == {base}
+    finally:
+        managed.stop()
+
+
+def test_rig_workers_split_the_cores_between_them(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(os, "cpu_count", lambda: 4)
+    assert [worker_cores(n) for n in (1, 2, 3, 4, 8)] == [4, 2, 1, 1, 1]
+    managed = ManagedRig(SimRig(name="cores", kind="sim"), time.time_ns() - time.monotonic_ns())
+    managed.start()
+    try:
+        assert managed.workers == 2
+        assert managed.pipeline is not None and managed.pipeline.matcher.strips == 2
     finally:
         managed.stop()
