@@ -183,16 +183,13 @@ class Matcher:
             self._strip_matchers.append(m)
         if self._pool is None:
             self._pool = ThreadPoolExecutor(self.strips - 1, thread_name_prefix="rigsync-strip")
-        jobs = [
-            self._pool.submit(m.compute, left[s.start : s.stop], right[s.start : s.stop])
-            for m, s in zip(self._strip_matchers[1:], plan[1:], strict=False)
-        ]
-        parts = [
-            self._strip_matchers[0].compute(
-                left[plan[0].start : plan[0].stop], right[plan[0].start : plan[0].stop]
-            )
-        ]
-        parts += [j.result() for j in jobs]
+
+        def rows(s: Strip) -> tuple[np.ndarray, np.ndarray]:
+            return left[s.start : s.stop], right[s.start : s.stop]
+
+        first, *rest = zip(self._strip_matchers, plan, strict=False)
+        jobs = [self._pool.submit(m.compute, *rows(s)) for m, s in rest]
+        parts = [first[0].compute(*rows(first[1])), *(j.result() for j in jobs)]
         out = np.empty(left.shape[:2], dtype=np.int16)
         for s, part in zip(plan, parts, strict=True):
             out[s.out_start : s.out_stop] = part[s.out_start - s.start : s.out_stop - s.start]
