@@ -357,6 +357,16 @@ def avoidance_hint(
     }
 
 
+def hint_for(scan: LaserScan, params: ObstacleParams) -> dict[str, Any]:
+    """:func:`avoidance_hint` with the keywords of an ``obstacles:`` block."""
+    return avoidance_hint(
+        scan,
+        stop_distance_m=params.stop_distance_m,
+        free_sector_min_deg=params.free_sector_min_deg,
+        clear_range_m=params.clear_range_m,
+    )
+
+
 class UdpNotifier:
     """Sends each frame's obstacles as one JSON datagram, fire and forget.
 

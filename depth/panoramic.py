@@ -86,8 +86,7 @@ class PanoramicPipeline:
             ver,
             timings,
             self.matcher.num_disparities,
-            (top, bottom),
-            None,
+            raw=(top, bottom),
         )
 
     def _scan(self, z: np.ndarray, *, axis: int, stamp_ns: int) -> LaserScan:

@@ -4,6 +4,7 @@ each check says what was expected and what it got."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
@@ -68,6 +69,21 @@ def single_threaded(algorithm: str | None, mode: str | None) -> bool:
     StereoBM have their own parallel loops, whose results depend on the
     image height)."""
     return algorithm == "sgbm" and mode in ("sgbm", "hh")
+
+
+def error_message(err: Mapping[str, Any]) -> str:
+    """One pydantic error as rigsync words it: what was expected, and what came."""
+    kind, msg, value = err["type"], err["msg"], err.get("input")
+    if kind == "value_error":  # rigsync's own checks say both already
+        return msg.removeprefix("Value error, ")
+    if kind == "extra_forbidden":
+        return "unknown key"
+    if kind == "missing":
+        return "required key missing"
+    text = msg.replace("Input should be", "must be").replace("String should", "must")
+    text = text.replace("List should", "must").replace("Tuple should", "must")
+    text = text[0].lower() + text[1:] if text else text
+    return f"{text}, got {value!r}"
 
 
 def _in_open_interval(value: float, lo: float, hi: float) -> float:

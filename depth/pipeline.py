@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from pydantic import BaseModel, ValidationError
 
 from calibration.io import load_any
 from calibration.model import Rectification, StereoCalibration
@@ -25,9 +26,19 @@ from calibration.range_curve import RangeCurve
 from calibration.rectify import Rectifier
 
 from .adaptive import AdaptiveRange
+from .cloud import flat_cloud, organized_cloud
 from .depth import clamp_range, disparity_to_depth
 from .matcher import Matcher, Roi
-from .params import MATCHER_DEFAULTS, UAV_KINDS, UAV_MATCHER, MatcherParams, ScanParams, uav_roi
+from .obstacles import Obstacle, ObstacleParams, find_obstacles
+from .params import (
+    MATCHER_DEFAULTS,
+    UAV_KINDS,
+    UAV_MATCHER,
+    MatcherParams,
+    ScanParams,
+    error_message,
+    uav_roi,
+)
 from .scans import LaserScan, horizontal_scan, vertical_scan
 
 
@@ -46,6 +57,11 @@ class Result:
     vertical: LaserScan
     timings_ms: dict[str, float] = field(default_factory=dict)
     num_disparities: int = 0
+    # with obstacle parameters: the downsampled flat cloud (N, 3) that was
+    # clustered, and the obstacles of this pair alone (persistence over pairs
+    # is ObstacleTracker's), both in the rectified left optical frame
+    cloud: np.ndarray | None = field(default=None, repr=False)
+    obstacles: list[Obstacle] | None = None
     raw: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     _rectifier: Rectifier | None = field(default=None, repr=False)
     _cache: dict[str, object] = field(default_factory=dict, repr=False)
@@ -74,6 +90,18 @@ class Result:
         """Share of the ROI with a depth."""
         return float(np.isfinite(self.depth_roi).mean())
 
+    def organized_cloud(self) -> np.ndarray:
+        """(H, W, 3) float32 points of the ROI in the rectified left optical
+        frame (NaN where there is no depth), computed on request."""
+        if "organized_cloud" not in self._cache:
+            assert self._rectifier is not None, "rigs without a calibration have no metric cloud"
+            r = self._rectifier.rectification
+            x, y, _, _ = self.roi
+            self._cache["organized_cloud"] = organized_cloud(
+                self.depth_roi, r.fx, r.fy, r.cx - x, r.cy - y
+            )
+        return self._cache["organized_cloud"]  # type: ignore[return-value]
+
     def rectified(self) -> tuple[np.ndarray, np.ndarray]:
         """Both views fully rectified (computed on first request); rigs without
         a calibration (the panoramic pair) give their raw views."""
@@ -98,15 +126,20 @@ class Pipeline:
         range_curve: RangeCurve | None = None,
         adaptive: AdaptiveRange | None = None,
         cores: int | None = None,
+        obstacles: ObstacleParams | None = None,
     ) -> None:
         """``calibration`` may be a loader called with the image size of the
         first pair, for files that do not record it; ``roi="uav"`` is the UAV
         rig's band of rows for whatever size the images turn out to be;
-        ``cores`` is how many cores the matcher may use at once (all by default)."""
+        ``cores`` is how many cores the matcher may use at once (all by
+        default); with ``obstacles`` each result carries its cloud and
+        obstacles (clustering costs 0.1-0.5 s, so a running rig does it in a
+        thread of its own instead)."""
         self.matcher_params = matcher or MatcherParams()
         self.scan = scan or ScanParams()
         self.range_curve = range_curve
         self.alpha = alpha
+        self.obstacle_params = obstacles
         self.frame_h = f"{frame_prefix}_scan_horizontal"
         self.frame_v = f"{frame_prefix}_scan_vertical"
         self._roi_spec = roi
@@ -139,12 +172,17 @@ class Pipeline:
         calib_path: Path | str,
         config_path: Path | str | None = None,
         rig: str | None = None,
+        *,
+        obstacles: bool | None = None,
         **kwargs: Any,
     ) -> Pipeline:
         """A pipeline for a calibration file (any format rigsync reads; when the
         file has no image size it is taken from the first pair) and, optionally,
-        the ``matcher``, ``roi`` and ``scan`` of one rig of a rig config. With no
-        config: the UAV rig's defaults (SGBM 3+64, block 5, ROI Rect(0,120,752,240))."""
+        the ``matcher``, ``roi``, ``scan`` and ``obstacles`` of one rig of a rig
+        config. With no config: the UAV rig's defaults (SGBM 3+64, block 5, ROI
+        Rect(0,120,752,240)). ``obstacles``: None finds obstacles when the rig's
+        ``obstacles.enabled`` says so, True always (with the rig's parameters or
+        the defaults), False never."""
         try:  # files that state their size are checked now, not at the first pair
             calibration: Any = load_any(calib_path)
         except ValueError as exc:
@@ -152,9 +190,14 @@ class Pipeline:
                 raise
             calibration = lambda size: load_any(calib_path, image_size=size)  # noqa: E731
         matcher, roi, scan = MatcherParams(**UAV_MATCHER), "uav", ScanParams()
+        found, enabled = ObstacleParams(), False
         if config_path is not None:
-            matcher, roi, scan = _rig_params(Path(config_path), rig)
-        return cls(calibration, matcher, roi, scan, **kwargs)
+            matcher, roi, scan, found, enabled = _rig_params(Path(config_path), rig)
+        if obstacles is None:
+            obstacles = enabled
+        return cls(
+            calibration, matcher, roi, scan, obstacles=found if obstacles else None, **kwargs
+        )
 
     def process(self, left: np.ndarray, right: np.ndarray, stamp_ns: int = 0) -> Result:
         t = [time.perf_counter()]
@@ -188,7 +231,15 @@ class Pipeline:
         hor = horizontal_scan(z_raw, r.fx, r.cx - x, band_roi, self.scan, stamp_ns, self.frame_h)
         ver = vertical_scan(z_raw, r.fy, r.cy - y, band_roi, self.scan, stamp_ns, self.frame_v)
         t.append(time.perf_counter())
-        timings = stage_timings(("rectify", "match", "depth", "scans"), t)
+        stages = ("rectify", "match", "depth", "scans")
+        cloud = found = None
+        if self.obstacle_params is not None:
+            p = self.obstacle_params
+            cloud = flat_cloud(z, r.fx, r.fy, r.cx - x, r.cy - y, fraction=p.downsample_fraction)
+            found = find_obstacles(cloud, p)
+            t.append(time.perf_counter())
+            stages += ("obstacles",)
+        timings = stage_timings(stages, t)
         return Result(
             stamp_ns,
             band,
@@ -199,8 +250,10 @@ class Pipeline:
             ver,
             timings,
             self.matcher.num_disparities,
-            (left, right),
-            rectifier,
+            cloud=cloud,
+            obstacles=found,
+            raw=(left, right),
+            _rectifier=rectifier,
         )
 
 
@@ -211,9 +264,12 @@ def stage_timings(names: tuple[str, ...], marks: list[float]) -> dict[str, float
     return timings
 
 
-def _rig_params(path: Path, rig: str | None) -> tuple[MatcherParams, Roi | str | None, ScanParams]:
-    """``matcher``, ``roi`` and ``scan`` of one rig of a rig config, completed
-    from the rig kind's defaults; errors name the file and the key."""
+def _rig_params(
+    path: Path, rig: str | None
+) -> tuple[MatcherParams, Roi | str | None, ScanParams, ObstacleParams, bool]:
+    """``matcher``, ``roi``, ``scan`` and ``obstacles`` (with its ``enabled``)
+    of one rig of a rig config, completed from the rig kind's defaults; errors
+    name the file and the key."""
     try:
         doc = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as exc:
@@ -233,20 +289,32 @@ def _rig_params(path: Path, rig: str | None) -> tuple[MatcherParams, Roi | str |
         chosen = matches[0]
     kind = chosen.get("kind", "sim")
     where = f"{path}: rigs[{rigs.index(chosen)}]"
-    try:
-        matcher = MatcherParams(
-            **{**MATCHER_DEFAULTS.get(kind, UAV_MATCHER), **(chosen.get("matcher") or {})}
-        )
-        scan = ScanParams(**(chosen.get("scan") or {}))
-    except ValueError as exc:
-        raise ValueError(f"{where}: {exc}") from None
+
+    def block(name: str, model: type[BaseModel], values: dict[str, Any]) -> Any:
+        try:
+            return model(**values)
+        except ValidationError as exc:
+            raise ValueError(
+                "; ".join(
+                    f"{where}.{name}.{'.'.join(map(str, e['loc']))}: {error_message(e)}"
+                    for e in exc.errors()
+                )
+            ) from None
+
+    defaults = MATCHER_DEFAULTS.get(kind, UAV_MATCHER)
+    matcher = block("matcher", MatcherParams, {**defaults, **(chosen.get("matcher") or {})})
+    scan = block("scan", ScanParams, chosen.get("scan") or {})
+    found = dict(chosen.get("obstacles") or {})
+    enabled = bool(found.pop("enabled", False))
+    found.pop("udp", None)  # the rig's notifier, not the pipeline's
+    obstacles = block("obstacles", ObstacleParams, found)
     roi: Roi | str | None = "uav" if kind in UAV_KINDS else None
     if "roi" in chosen:
         value = chosen["roi"]
         if value is not None and (not isinstance(value, list) or len(value) != 4):
             raise ValueError(f"{where}.roi: expected [x, y, w, h] or null, got {value!r}")
         roi = None if value is None else tuple(int(v) for v in value)  # type: ignore[assignment]
-    return matcher, roi, scan
+    return matcher, roi, scan, obstacles, enabled
 
 
 def nearest(scan: LaserScan) -> tuple[float, float] | None:

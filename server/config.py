@@ -32,6 +32,7 @@ from depth.params import (
     ZED_MATCHER,
     MatcherParams,
     ScanParams,
+    error_message,
     uav_roi,
 )
 from drivers.config import (
@@ -274,23 +275,15 @@ _RIG_BY_KIND: dict[Any, type[_RigBase]] = {
 
 
 def _message(err: dict[str, Any], data: Any, loc: tuple[Any, ...]) -> str:
-    kind, msg, value = err["type"], err["msg"], err.get("input")
-    if kind == "value_error":
-        return msg.removeprefix("Value error, ")
+    kind = err["type"]
     if kind == "extra_forbidden":
         allowed = _allowed_keys(data, loc[:-1])
-        hint = f"; expected one of: {', '.join(allowed)}" if allowed else ""
-        return f"unknown key{hint}"
-    if kind == "missing":
-        return "required key missing"
+        return f"unknown key; expected one of: {', '.join(allowed)}" if allowed else "unknown key"
     if kind == "union_tag_invalid":
         return f"must be one of {', '.join(RIG_KINDS)}, got {err['ctx']['tag']!r}"
     if kind == "union_tag_not_found":
         return f"required key 'kind' missing (one of {', '.join(RIG_KINDS)})"
-    text = msg.replace("Input should be", "must be").replace("String should", "must")
-    text = text.replace("List should", "must").replace("Tuple should", "must")
-    text = text[0].lower() + text[1:] if text else text
-    return f"{text}, got {value!r}"
+    return error_message(err)
 
 
 def _strip_tags(loc: tuple[Any, ...]) -> tuple[Any, ...]:

@@ -12,7 +12,7 @@ import typer
 
 from calibration.formats import atomic_write_bytes, atomic_write_text
 from depth.depth import to_millimetres
-from depth.obstacles import ObstacleParams, avoidance_hint, obstacles_from_depth
+from depth.obstacles import hint_for
 from depth.pipeline import Pipeline, nearest
 
 from .calibrate_cli import fail
@@ -48,7 +48,7 @@ def depth(
     right: Annotated[Path, typer.Option(help="Right (raw) image.")],
     out: Annotated[Path, typer.Option(help="Folder for the outputs.")],
     config: Annotated[
-        Path | None, typer.Option(help="Rig config for matcher, roi and scan.")
+        Path | None, typer.Option(help="Rig config for matcher, roi, scan and obstacles.")
     ] = None,
     rig: Annotated[str | None, typer.Option(help="Rig of --config, if it has several.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
@@ -68,7 +68,7 @@ def depth(
             f"{images[1].shape[1]}x{images[1].shape[0]}"
         )
     try:
-        pipe = Pipeline.from_files(calib, config, rig)
+        pipe = Pipeline.from_files(calib, config, rig, obstacles=True)
         res = pipe.process(images[0], images[1])
     except ValueError as exc:
         raise fail(str(exc)) from None
@@ -83,10 +83,10 @@ def depth(
     _npy(out / "depth.npy", res.depth)
     scans = {"horizontal": res.horizontal.to_dict(), "vertical": res.vertical.to_dict()}
     atomic_write_text(out / "scans.json", json.dumps(scans))
-    r = pipe.rect
-    params = ObstacleParams()
-    found = obstacles_from_depth(res.depth, r.fx, r.fy, r.cx, r.cy, params)
-    hint = avoidance_hint(res.horizontal, stop_distance_m=params.stop_distance_m)
+    params = pipe.obstacle_params
+    assert params is not None and res.obstacles is not None
+    found = res.obstacles
+    hint = hint_for(res.horizontal, params)
     atomic_write_text(
         out / "obstacles.json",
         json.dumps(

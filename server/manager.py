@@ -29,7 +29,7 @@ from depth.obstacles import (
     ObstacleParams,
     ObstacleTracker,
     UdpNotifier,
-    avoidance_hint,
+    hint_for,
     obstacles_from_depth,
 )
 from depth.pipeline import Pipeline, Result
@@ -117,12 +117,7 @@ def detect_in(
     found = obstacles_from_depth(latest.result.depth_roi, r.fx, r.fy, r.cx - x, r.cy - y, params)
     if tracker is not None:
         found = tracker.update(found)
-    hint = avoidance_hint(
-        latest.result.horizontal,
-        stop_distance_m=params.stop_distance_m,
-        free_sector_min_deg=params.free_sector_min_deg,
-        clear_range_m=params.clear_range_m,
-    )
+    hint = hint_for(latest.result.horizontal, params)
     return ObstacleReport(latest.seq, latest.stamp_ns, found, hint, tracker is not None)
 
 

@@ -7,6 +7,7 @@ import pytest
 
 from calibration.model import StereoCalibration
 from calibration.range_curve import fit_range_curve
+from depth.obstacles import ObstacleParams
 from depth.pipeline import Pipeline
 from drivers.sim import Scene, SceneView, SimConfig, stereo_geometry
 
@@ -32,6 +33,38 @@ def test_box_depth_and_timings() -> None:
     assert res.depth.shape == (H, W) and np.isnan(res.depth[:120]).all()
     assert set(res.timings_ms) == {"rectify", "match", "depth", "scans", "total"}
     assert res.horizontal.stamp_ns == 123
+
+
+def test_obstacle_parameters_add_the_cloud_and_the_obstacles() -> None:
+    (left, right), calib = sim_pair(SimConfig())
+    plain = Pipeline(calib, roi=ROI).process(left, right)
+    assert plain.cloud is None and plain.obstacles is None
+    res = Pipeline(calib, roi=ROI, obstacles=ObstacleParams()).process(left, right)
+    assert "obstacles" in res.timings_ms
+    valid = int(np.isfinite(res.depth_roi).sum())
+    assert res.cloud is not None and res.cloud.shape == (round(0.1 * valid), 3)
+    assert res.obstacles and res.obstacles[0].range_m == pytest.approx(4.0, rel=0.03)
+    # the cloud is in the rectified left frame: its depths are the image's
+    assert set(np.round(res.cloud[:, 2], 4)) <= set(
+        np.round(res.depth_roi[np.isfinite(res.depth_roi)], 4)
+    )
+
+
+def test_organized_cloud_is_the_roi_in_the_rectified_left_frame() -> None:
+    (left, right), calib = sim_pair(SimConfig())
+    res = Pipeline(calib, roi=ROI).process(left, right)
+    cloud = res.organized_cloud()
+    assert cloud.shape == (ROI[3], ROI[2], 3)
+    r = calib.rectify()
+    v, u = 100, 360  # on the box, in the ROI
+    z = res.depth_roi[v, u]
+    assert np.isfinite(z)
+    np.testing.assert_allclose(
+        cloud[v, u],
+        [(u - r.cx) * z / r.fx, (v + ROI[1] - r.cy) * z / r.fy, z],
+        rtol=1e-5,
+    )
+    assert np.isnan(cloud[~np.isfinite(res.depth_roi)]).all()
 
 
 def test_a_fitted_range_curve_replaces_fB_over_d() -> None:
@@ -95,5 +128,32 @@ def test_from_files_takes_a_rigs_parameters(tmp_path) -> None:
     with pytest.raises(ValueError, match="no rig named 'c'"):
         Pipeline.from_files(tmp_path / "calib.yaml", cfg, "c")
     cfg.write_text("rigs:\n  - name: a\n    kind: sim\n    matcher: {block_size: 4}\n")
-    with pytest.raises(ValueError, match="block_size"):
+    with pytest.raises(ValueError, match=r"rigs\[0\]\.matcher\.block_size: must be odd, got 4$"):
         Pipeline.from_files(tmp_path / "calib.yaml", cfg)
+
+
+def test_from_files_finds_obstacles_as_the_rig_config_says(tmp_path) -> None:
+    from calibration.io import save_calibration
+
+    _, calib = sim_pair(SimConfig())
+    save_calibration(tmp_path / "calib.yaml", calib)
+    cfg = tmp_path / "rigs.yaml"
+    cfg.write_text(
+        "rigs:\n  - name: finds\n    kind: sim\n"
+        "    obstacles: {enabled: true, udp: '127.0.0.1:9', min_points: 50}\n"
+        "  - {name: skips, kind: sim, obstacles: {min_points: 70}}\n"
+    )
+    calib_path = tmp_path / "calib.yaml"
+
+    def found(rig: str, **kw: object) -> int | None:
+        p = Pipeline.from_files(calib_path, cfg, rig, **kw).obstacle_params
+        return None if p is None else p.min_points
+
+    assert (found("finds"), found("finds", obstacles=False)) == (50, None)
+    assert (found("skips"), found("skips", obstacles=True)) == (None, 70)
+    assert Pipeline.from_files(calib_path).obstacle_params is None
+    assert Pipeline.from_files(calib_path, obstacles=True).obstacle_params == ObstacleParams()
+    cfg.write_text("rigs:\n  - {name: a, kind: sim, obstacles: {min_points: 0}}\n")
+    expected = r"rigs\[0\]\.obstacles\.min_points: must be greater than or equal to 1, got 0$"
+    with pytest.raises(ValueError, match=expected):
+        Pipeline.from_files(calib_path, cfg)
