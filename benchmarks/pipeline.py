@@ -13,6 +13,8 @@ configurations, and the threaded rig's sustained throughput.
    WORKERSxSTRIPS: pairs matched at once, and strips per pair (2x1 is the
    rig's default on two cores): pairs per second, pipeline drops and
    trigger -> scans latency.
+3. ``adaptive_range``: the approaching box through a fixed and an adaptive
+   disparity range, frame by frame: the match stage's speed-up.
 
 Prints one JSON object.
 """
@@ -36,22 +38,71 @@ from depth.matcher import Matcher, create_matcher
 from depth.panoramic import PanoramicPipeline, rotate_in
 from depth.params import PANORAMIC_MATCHER, UAV_MATCHER, ZED_MATCHER, MatcherParams
 from depth.pipeline import Pipeline
-from drivers.sim import EquirectCamera, Scene, SceneView, SimConfig, stereo_geometry
+from drivers.sim import (
+    EquirectCamera,
+    MovingBoxConfig,
+    Scene,
+    SceneView,
+    SimConfig,
+    stereo_geometry,
+)
 from server.config import SimRig
 from server.manager import ManagedRig
 
 
-def render_pair(cfg: SimConfig, width: int, height: int, supersample: int = 1):
+def render_pair(cfg: SimConfig, width: int, height: int, supersample: int = 1, times=(0.0,)):
+    """The raw pair at each scene time (one pair: just the pair), and the
+    exact calibration."""
     g = stereo_geometry(cfg, width, height)
     scene = Scene(cfg)
     rng = np.random.default_rng(0)
-    images = []
-    for cam in (g.left, g.right):
-        radiance, _ = SceneView(scene, cam, supersample).render(0.0)
-        noisy = radiance * 200 + rng.normal(0, cfg.noise_std, radiance.shape)
-        images.append(np.clip(noisy, 0, 255).astype(np.uint8))
+    views = [SceneView(scene, cam, supersample) for cam in (g.left, g.right)]
+    pairs = []
+    for t in times:
+        images = []
+        for view in views:
+            radiance, _ = view.render(t)
+            noisy = radiance * 200 + rng.normal(0, cfg.noise_std, radiance.shape)
+            images.append(np.clip(noisy, 0, 255).astype(np.uint8))
+        pairs.append(tuple(images))
     calib = StereoCalibration.of_geometry(g)
-    return images[0], images[1], calib
+    if len(pairs) == 1:
+        return pairs[0][0], pairs[0][1], calib
+    return pairs, calib
+
+
+def adaptive_range() -> dict[str, object]:
+    """The approaching box (10 m to 1.5 m at 3 m/s, every frame at 20 fps)
+    through a fixed 64-disparity pipeline and an adaptive one (16..64),
+    interleaved frame by frame: the match stage's speed-up over the run."""
+    cfg = SimConfig(
+        box=None,
+        moving_boxes=[
+            MovingBoxConfig(x=(-0.4, 0.4), y=(-0.4, 0.4), z_start=10.0, z_end=1.5, speed_mps=3.0)
+        ],
+    )
+    pairs, calib = render_pair(cfg, 752, 480, 2, times=[k / 20.0 for k in range(56)])
+    pipes = {
+        "fixed": Pipeline(calib, MatcherParams(**UAV_MATCHER), "uav"),
+        "adaptive": Pipeline(calib, MatcherParams(**UAV_MATCHER, adaptive=True), "uav"),
+    }
+    match: dict[str, list[float]] = {k: [] for k in pipes}
+    total: dict[str, list[float]] = {k: [] for k in pipes}
+    ranges = []
+    for left, right in pairs:
+        for k, pipe in pipes.items():
+            res = pipe.process(left, right)
+            match[k].append(res.timings_ms["match"])
+            total[k].append(res.timings_ms["total"])
+            if k == "adaptive":
+                ranges.append(res.num_disparities)
+    return {
+        "frames": len(pairs),
+        "num_disparities": {"mean": round(float(np.mean(ranges)), 1), "min": min(ranges)},
+        "match_ms": {k: round(sum(v), 1) for k, v in match.items()},
+        "match_speedup": round(sum(match["fixed"]) / sum(match["adaptive"]), 3),
+        "pipeline_speedup": round(sum(total["fixed"]) / sum(total["adaptive"]), 3),
+    }
 
 
 def interleave(runs: dict[str, Callable[[], object]], iterations: int) -> dict[str, list[float]]:
@@ -260,6 +311,8 @@ def main() -> None:
         },
         "configs": configs,
     }
+    if not args.quick and not args.no_configs:
+        report["adaptive_range"] = adaptive_range()
     if args.rig_seconds > 0:
         modes = [tuple(int(v) for v in m.split("x")) for m in args.rig_modes]
         report["rig"] = [rig_run(args.rig_seconds, w, s) for w, s in modes]
