@@ -18,6 +18,8 @@ from calibration.io import (
 from calibration.model import StereoCalibration
 from drivers.sim import SimConfig, stereo_geometry
 
+from .edits import edited_file_error
+
 
 def sim_calibration() -> StereoCalibration:
     g = stereo_geometry(SimConfig(), 752, 480)
@@ -81,12 +83,8 @@ def test_round_trip(tmp_path: Path) -> None:
 def test_malformed_files_name_the_key(tmp_path: Path, edit, key: str, message: str) -> None:
     path = tmp_path / "calib.yaml"
     save_calibration(path, sim_calibration())
-    doc = yaml.safe_load(path.read_text())
-    edit(doc)
-    path.write_text(yaml.safe_dump(doc))
-    with pytest.raises(CalibrationFileError) as info:
-        load_calibration(path)
-    assert str(info.value) == f"{path}: {key}: {message}"
+    error = edited_file_error(path, edit, load_calibration)
+    assert str(error) == f"{path}: {key}: {message}"
 
 
 def test_not_a_calibration_file(tmp_path: Path) -> None:

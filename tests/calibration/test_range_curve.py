@@ -18,6 +18,8 @@ from calibration.range_curve import (
     save_range_curve,
 )
 
+from .edits import edited_file_error
+
 # The catadioptric panoramic rig's source table: six reference points...
 PANO_DISPARITY = np.array([135, 153, 184, 171, 197, 216], dtype=np.float64)
 PANO_RANGE = np.array([5.39, 4.05, 2.87, 3.28, 2.75, 2.06])
@@ -335,13 +337,9 @@ def _set_param(name: str, value):
 def test_malformed_files_name_the_key(tmp_path: Path, edit, key: str, message: str) -> None:
     path = tmp_path / "range.yaml"
     save_range_curve(path, pano_curve())
-    doc = yaml.safe_load(path.read_text())
-    edit(doc)
-    path.write_text(yaml.safe_dump(doc))
-    with pytest.raises(CalibrationFileError) as info:
-        load_range_curve(path)
-    assert str(info.value) == f"{path}: {key}: {message}"
-    assert info.value.key == key
+    error = edited_file_error(path, edit, load_range_curve)
+    assert str(error) == f"{path}: {key}: {message}"
+    assert error.key == key
 
 
 def test_not_a_range_curve_file(tmp_path: Path) -> None:
