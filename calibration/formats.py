@@ -356,20 +356,15 @@ def read_opencv(path: PathLike, image_size: tuple[int, int] | None = None) -> St
         return read_opencv_pair(*pair, image_size=given)
     fs = _open_storage(path)
     has_m, has_r = _has(fs, "M1"), _has(fs, "R")
-    if has_m and not has_r:
-        extrinsics = _sibling(path, "extrinsics")
-        if extrinsics is None:
+    if has_m != has_r:  # one half of an intrinsics + extrinsics pair
+        key, part = ("R", "extrinsics") if has_m else ("M1", "intrinsics")
+        other = _sibling(path, part)
+        if other is None:
             raise CalibrationFileError(
-                path, "R", "missing: neither in this file nor in an extrinsics.yml beside it"
+                path, key, f"missing: neither in this file nor in an {part}.yml beside it"
             )
-        return read_opencv_pair(path, extrinsics, image_size=given)
-    if has_r and not has_m:
-        intrinsics = _sibling(path, "intrinsics")
-        if intrinsics is None:
-            raise CalibrationFileError(
-                path, "M1", "missing: neither in this file nor in an intrinsics.yml beside it"
-            )
-        return read_opencv_pair(intrinsics, path, image_size=given)
+        pair = (path, other) if has_m else (other, path)
+        return read_opencv_pair(*pair, image_size=given)
     if not has_m:
         raise CalibrationFileError(
             path, "M1", "missing: not an OpenCV stereo calibration (expected M1 D1 M2 D2 R T)"
