@@ -31,14 +31,13 @@ from collections.abc import Callable
 
 import cv2
 import numpy as np
-
-from calibration.model import StereoCalibration
-from calibration.range_curve import fit_range_curve
-from depth.matcher import Matcher, create_matcher
-from depth.panoramic import PanoramicPipeline, rotate_in
-from depth.params import PANORAMIC_MATCHER, UAV_MATCHER, ZED_MATCHER, MatcherParams
-from depth.pipeline import Pipeline
-from drivers.sim import (
+from rigsync.calibration.model import StereoCalibration
+from rigsync.calibration.range_curve import fit_range_curve
+from rigsync.depth.matcher import Matcher, create_matcher
+from rigsync.depth.panoramic import PanoramicPipeline, rotate_in
+from rigsync.depth.params import PANORAMIC_MATCHER, UAV_MATCHER, ZED_MATCHER, MatcherParams
+from rigsync.depth.pipeline import Pipeline
+from rigsync.drivers.sim import (
     EquirectCamera,
     MovingBoxConfig,
     Scene,
@@ -46,8 +45,8 @@ from drivers.sim import (
     SimConfig,
     stereo_geometry,
 )
-from server.config import SimRig
-from server.manager import ManagedRig
+from rigsync.server.config import SimRig
+from rigsync.server.manager import ManagedRig
 
 
 def render_pair(cfg: SimConfig, width: int, height: int, supersample: int = 1, times=(0.0,)):

@@ -16,18 +16,17 @@ import time
 
 import cv2
 import numpy as np
-
-from calibration.board import BoardSpec, detect
-from calibration.model import StereoCalibration
-from calibration.stereo import (
+from rigsync.calibration.board import BoardSpec, detect
+from rigsync.calibration.model import StereoCalibration
+from rigsync.calibration.stereo import (
     ViewPair,
     calibrate,
     epipolar_error,
     opencv_sample_calibration,
     rectified_row_error,
 )
-from drivers.sim import SimConfig, stereo_geometry
-from drivers.sim.board import Board, BoardRenderer, board_poses, render_pair
+from rigsync.drivers.sim import SimConfig, stereo_geometry
+from rigsync.drivers.sim.board import Board, BoardRenderer, board_poses, render_pair
 
 
 def synthetic(views: int, seed: int):

@@ -19,8 +19,7 @@ import time
 
 import cv2
 import numpy as np
-
-from calibration.range_curve import RangeCurve
+from rigsync.calibration.range_curve import RangeCurve
 
 from .depth import clamp_range
 from .matcher import Matcher

@@ -19,11 +19,10 @@ from typing import Any
 import numpy as np
 import yaml
 from pydantic import BaseModel, ValidationError
-
-from calibration.io import load_any
-from calibration.model import Rectification, StereoCalibration
-from calibration.range_curve import RangeCurve
-from calibration.rectify import Rectifier
+from rigsync.calibration.io import load_any
+from rigsync.calibration.model import Rectification, StereoCalibration
+from rigsync.calibration.range_curve import RangeCurve
+from rigsync.calibration.rectify import Rectifier
 
 from .adaptive import AdaptiveRange
 from .cloud import flat_cloud, organized_cloud

@@ -10,8 +10,7 @@ import cv2
 import numpy as np
 from fastapi import Depends, FastAPI, HTTPException, Path, Query, Request
 from fastapi.responses import Response
-
-from depth.depth import to_millimetres
+from rigsync.depth.depth import to_millimetres
 
 from .api_models import Health, RigDetail, RigSummary, Scans
 from .config import ConfigFile, default_config

@@ -16,18 +16,20 @@ import cv2
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from rigsync.calibration.board import BoardSpec, Detection, detect
+from rigsync.calibration.io import atomic_write_bytes, load_any, save_as, save_calibration
+from rigsync.calibration.model import StereoCalibration
+from rigsync.calibration.range_curve import fit_range_curve, read_points_csv, save_range_curve
+from rigsync.calibration.rectify import Rectifier
+from rigsync.calibration.stereo import CalibrationReport, ViewPair
+from rigsync.calibration.stereo import calibrate as run_calibration
 
-from calibration.board import BoardSpec, Detection, detect
-from calibration.io import atomic_write_bytes, load_any, save_as, save_calibration
-from calibration.model import StereoCalibration
-from calibration.range_curve import fit_range_curve, read_points_csv, save_range_curve
-from calibration.rectify import Rectifier
-from calibration.stereo import CalibrationReport, ViewPair
-from calibration.stereo import calibrate as run_calibration
+from .console import fail, line, warn
 
-err = Console(stderr=True)
+err = Console(stderr=True)  # progress bars only: never user text
 
 
 class DistortionModel(StrEnum):
@@ -44,12 +46,6 @@ class CalibFormat(StrEnum):
     rigsync = "rigsync"
     opencv = "opencv"
     ros = "ros"
-
-
-def fail(message: str) -> typer.Exit:
-    """Say what is wrong on stderr; ``raise fail(...)`` exits with status 2."""
-    err.print(f"[red]error:[/red] {message}", highlight=False)
-    return typer.Exit(2)
 
 
 # -- views from files ------------------------------------------------------------------------
@@ -205,7 +201,7 @@ def guided_capture(
                 sizes = [s[2] for s in sigs]
                 hint = "" if max(sizes) - min(sizes) > 0.25 else "; vary the distance too"
                 where = f"not yet: {', '.join(missing)}" if missing else "every region seen"
-                err.print(f"view {len(views)}/{wanted} (seq {seq}): {where}{hint}", highlight=False)
+                line(f"view {len(views)}/{wanted} (seq {seq}): {where}{hint}", err=True)
     if size is None:
         raise fail(f"no images from rig {rig!r} at {url} within {timeout_s:g} s")
     return views, images, size
@@ -241,7 +237,7 @@ def compare(calib: StereoCalibration, other: StereoCalibration) -> dict[str, flo
 
 def _table(report: CalibrationReport, output: Path, diff: dict[str, float] | None) -> None:
     out = Console()
-    t = Table(title=f"stereo calibration -> {output}", show_header=False)
+    t = Table(title=escape(f"stereo calibration -> {output}"), show_header=False)
     t.add_column("figure")
     t.add_column("value", justify="right")
     t.add_row("image size", f"{report.image_size[0]}x{report.image_size[1]}")
@@ -255,9 +251,9 @@ def _table(report: CalibrationReport, output: Path, diff: dict[str, float] | Non
     )
     out.print(t)
     for w in report.warnings:
-        out.print(f"[yellow]warning:[/yellow] {w}", highlight=False)
+        warn(w)
     for r in report.rejected:
-        out.print(f"rejected {r['file']}: {r['reason']}", highlight=False)
+        line(f"rejected {r['file']}: {r['reason']}")
     if diff:
         d = Table(title="difference against the other calibration", show_header=True)
         d.add_column("value")
@@ -401,7 +397,7 @@ def fit_range(
             )
         )
         return
-    t = Table(title=f"{curve.model} fit -> {output}")
+    t = Table(title=escape(f"{curve.model} fit -> {output}"))
     for col in ("disparity px", "range m", "fitted m", "residual m"):
         t.add_column(col, justify="right")
     for di, zi, ri in zip(d, z, curve.residuals_m, strict=True):

@@ -16,6 +16,9 @@ app = typer.Typer(
     help="Stereo camera rigs in the loop: trigger, pair, rectify, depth and laser scans over HTTP.",
     no_args_is_help=True,
     add_completion=False,
+    # plain click output: errors stay on one line whatever the terminal width
+    rich_markup_mode=None,
+    pretty_exceptions_enable=False,
 )
 
 ConfigArg = Annotated[

@@ -24,9 +24,8 @@ from pydantic import (
     ValidationInfo,
     field_validator,
 )
-
-from depth.obstacles import ObstacleParams
-from depth.params import (
+from rigsync.depth.obstacles import ObstacleParams
+from rigsync.depth.params import (
     PANORAMIC_MATCHER,
     UAV_MATCHER,
     ZED_MATCHER,
@@ -35,7 +34,7 @@ from depth.params import (
     error_message,
     uav_roi,
 )
-from drivers.config import (
+from rigsync.drivers.config import (
     PanoramicCameras,
     SimCameras,
     TriggerConfig,
@@ -43,7 +42,7 @@ from drivers.config import (
     UvcPairCameras,
     ZedCameras,
 )
-from drivers.sim.config import SimConfig
+from rigsync.drivers.sim.config import SimConfig
 
 RIG_KINDS = ("ueye_pair", "zed", "panoramic_pair", "uvc_pair", "sim")
 Roi = tuple[int, int, int, int]

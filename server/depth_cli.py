@@ -9,13 +9,12 @@ from typing import Annotated
 import cv2
 import numpy as np
 import typer
+from rigsync.calibration.formats import atomic_write_bytes, atomic_write_text
+from rigsync.depth.depth import to_millimetres
+from rigsync.depth.obstacles import hint_for
+from rigsync.depth.pipeline import Pipeline, nearest
 
-from calibration.formats import atomic_write_bytes, atomic_write_text
-from depth.depth import to_millimetres
-from depth.obstacles import hint_for
-from depth.pipeline import Pipeline, nearest
-
-from .calibrate_cli import fail
+from .console import fail
 
 
 def disparity_colour(disparity: np.ndarray, lo: float, hi: float) -> np.ndarray:

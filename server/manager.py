@@ -18,13 +18,12 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-
-from calibration.autorect import RowAlignment, row_alignment
-from calibration.io import load_any
-from calibration.model import StereoCalibration
-from calibration.range_curve import load_range_curve
-from depth.adaptive import AdaptiveRange
-from depth.obstacles import (
+from rigsync.calibration.autorect import RowAlignment, row_alignment
+from rigsync.calibration.io import load_any
+from rigsync.calibration.model import StereoCalibration
+from rigsync.calibration.range_curve import load_range_curve
+from rigsync.depth.adaptive import AdaptiveRange
+from rigsync.depth.obstacles import (
     Obstacle,
     ObstacleParams,
     ObstacleTracker,
@@ -32,12 +31,12 @@ from depth.obstacles import (
     hint_for,
     obstacles_from_depth,
 )
-from depth.pipeline import Pipeline, Result
-from drivers.base import Camera, DeviceError, Trigger, now_ns
-from drivers.registry import open_camera, open_trigger
-from drivers.sim import SimCamera, SimWorld
-from sync.pairing import StereoPair
-from sync.runtime import RigRuntime
+from rigsync.depth.pipeline import Pipeline, Result
+from rigsync.drivers.base import Camera, DeviceError, Trigger, now_ns
+from rigsync.drivers.registry import open_camera, open_trigger
+from rigsync.drivers.sim import SimCamera, SimWorld
+from rigsync.sync.pairing import StereoPair
+from rigsync.sync.runtime import RigRuntime
 
 from .config import ConfigFile, SimRig, _RigBase
 

@@ -14,8 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from drivers.base import Frame, TriggerPulse
+from rigsync.drivers.base import Frame, TriggerPulse
 
 SIDES = ("left", "right")
 SKEW_BUCKETS_MS = (0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)

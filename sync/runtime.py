@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass
 from enum import StrEnum
 from typing import Generic, TypeVar
 
-from drivers.base import (
+from rigsync.drivers.base import (
     Camera,
     DeviceError,
     DeviceTimeout,

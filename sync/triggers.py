@@ -24,7 +24,7 @@ from bisect import bisect_left
 from collections import deque
 from dataclasses import dataclass
 
-from drivers.base import Frame, TriggerPulse
+from rigsync.drivers.base import Frame, TriggerPulse
 
 
 @dataclass(slots=True)

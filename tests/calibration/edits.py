@@ -8,8 +8,7 @@ from typing import Any
 
 import pytest
 import yaml
-
-from calibration.formats import CalibrationFileError
+from rigsync.calibration.formats import CalibrationFileError
 
 
 def edited_file_error(

@@ -7,10 +7,14 @@ import functools
 
 import numpy as np
 import pytest
-
-from calibration.autorect import correct_rotation, match_features, row_alignment, row_homographies
-from calibration.model import StereoCalibration
-from drivers.sim import Scene, SceneView, SimConfig, stereo_geometry
+from rigsync.calibration.autorect import (
+    correct_rotation,
+    match_features,
+    row_alignment,
+    row_homographies,
+)
+from rigsync.calibration.model import StereoCalibration
+from rigsync.drivers.sim import Scene, SceneView, SimConfig, stereo_geometry
 
 W, H = 752, 480
 BASE = SimConfig(ground=True)

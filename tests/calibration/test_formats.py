@@ -16,8 +16,7 @@ import cv2
 import numpy as np
 import pytest
 import yaml
-
-from calibration.formats import (
+from rigsync.calibration.formats import (
     CalibrationFileError,
     read_opencv,
     read_opencv_pair,
@@ -28,8 +27,8 @@ from calibration.formats import (
     write_ros_pair,
     zed_resolution,
 )
-from calibration.io import detect_format, load_any, ros_paths, save_as, save_calibration
-from calibration.model import StereoCalibration
+from rigsync.calibration.io import detect_format, load_any, ros_paths, save_as, save_calibration
+from rigsync.calibration.model import StereoCalibration
 
 SIZE = (752, 480)
 K1 = np.array([[417.6, 0.0, 375.5], [0.0, 417.6, 239.5], [0.0, 0.0, 1.0]])
@@ -335,7 +334,7 @@ def test_ros_missing_distortion_model_is_plumb_bob_with_a_warning(
     doc = yaml.safe_load(left.read_text())
     del doc["distortion_model"]
     left.write_text(yaml.safe_dump(doc))
-    with caplog.at_level(logging.WARNING, logger="calibration.formats"):
+    with caplog.at_level(logging.WARNING, logger="rigsync.calibration.formats"):
         back = read_ros_pair(left, right)
     assert_same(back, calib)
     assert f"{left}: distortion_model missing, assuming plumb_bob" in caplog.text

@@ -8,15 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
-from calibration.io import (
+from rigsync.calibration.io import (
     CalibrationFileError,
     atomic_write_text,
     load_calibration,
     save_calibration,
 )
-from calibration.model import StereoCalibration
-from drivers.sim import SimConfig, stereo_geometry
+from rigsync.calibration.model import StereoCalibration
+from rigsync.drivers.sim import SimConfig, stereo_geometry
 
 from .edits import edited_file_error
 

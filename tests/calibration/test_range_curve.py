@@ -8,9 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
-from calibration.io import CalibrationFileError
-from calibration.range_curve import (
+from rigsync.calibration.io import CalibrationFileError
+from rigsync.calibration.range_curve import (
     RangeCurve,
     fit_range_curve,
     load_range_curve,
@@ -208,7 +207,7 @@ def test_fit_rejects_bad_input(disparity, range_m, model: str, message: str) -> 
 
 
 def test_fit_that_does_not_converge_names_the_model(monkeypatch) -> None:
-    import calibration.range_curve as rc
+    import rigsync.calibration.range_curve as rc
 
     def no_convergence(*args, **kwargs):
         raise RuntimeError("Optimal parameters not found: maxfev reached")

@@ -7,16 +7,15 @@ import functools
 
 import numpy as np
 import pytest
-
-from calibration.board import BoardSpec, detect
-from calibration.stereo import (
+from rigsync.calibration.board import BoardSpec, detect
+from rigsync.calibration.stereo import (
     ViewPair,
     calibrate,
     opencv_sample_calibration,
     rectified_row_error,
 )
-from drivers.sim import SimConfig, stereo_geometry
-from drivers.sim.board import Board, BoardRenderer, board_poses, pose_from, render_pair
+from rigsync.drivers.sim import SimConfig, stereo_geometry
+from rigsync.drivers.sim.board import Board, BoardRenderer, board_poses, pose_from, render_pair
 
 W, H = 752, 480
 BOARD = Board(9, 6, 0.06)

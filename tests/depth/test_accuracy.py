@@ -9,11 +9,10 @@ import math
 
 import numpy as np
 import pytest
-
-from calibration.model import StereoCalibration
-from depth.params import MatcherParams
-from depth.pipeline import Pipeline
-from drivers.sim import (
+from rigsync.calibration.model import StereoCalibration
+from rigsync.depth.params import MatcherParams
+from rigsync.depth.pipeline import Pipeline
+from rigsync.drivers.sim import (
     BoxConfig,
     MovingBoxConfig,
     PinholeCamera,

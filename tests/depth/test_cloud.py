@@ -7,8 +7,7 @@ import time
 
 import numpy as np
 import pytest
-
-from depth.cloud import (
+from rigsync.depth.cloud import (
     cluster_depth_adaptive,
     flat_cloud,
     organized_cloud,

@@ -9,11 +9,10 @@ import itertools
 import numpy as np
 import pytest
 from pydantic import ValidationError
-
-from depth.matcher import Matcher, plan_strips
-from depth.params import PANORAMIC_MATCHER, UAV_MATCHER, ZED_MATCHER, MatcherParams
-from depth.pipeline import Pipeline
-from drivers.sim import SimConfig
+from rigsync.depth.matcher import Matcher, plan_strips
+from rigsync.depth.params import PANORAMIC_MATCHER, UAV_MATCHER, ZED_MATCHER, MatcherParams
+from rigsync.depth.pipeline import Pipeline
+from rigsync.drivers.sim import SimConfig
 
 from .test_accuracy import ROI, Rendered
 

@@ -11,9 +11,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from pydantic import ValidationError
-
-from depth.cloud import flat_cloud
-from depth.obstacles import (
+from rigsync.depth.cloud import flat_cloud
+from rigsync.depth.obstacles import (
     MAX_DATAGRAM_BYTES,
     Obstacle,
     ObstacleParams,
@@ -23,7 +22,8 @@ from depth.obstacles import (
     find_obstacles,
     obstacles_from_depth,
 )
-from depth.scans import LaserScan
+from rigsync.depth.scans import LaserScan
+
 from tests.depth.test_cloud import CX, CY, F, H, W, add_patch  # one synthetic camera
 
 # A plate up and to the left at 3 m, one down and to the right at 6 m.

@@ -7,11 +7,10 @@ import functools
 
 import numpy as np
 import pytest
-
-from calibration.autorect import row_homographies
-from calibration.range_curve import fit_range_curve
-from depth.panoramic import PanoramicPipeline, rotate_in
-from drivers.sim import BoxConfig, EquirectCamera, Scene, SceneView, SimConfig
+from rigsync.calibration.autorect import row_homographies
+from rigsync.calibration.range_curve import fit_range_curve
+from rigsync.depth.panoramic import PanoramicPipeline, rotate_in
+from rigsync.drivers.sim import BoxConfig, EquirectCamera, Scene, SceneView, SimConfig
 
 W, H, VFOV = 1920, 320, 60.0
 HALF_BASELINE = 0.15  # metres above and below the rig's centre

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from calibration.model import StereoCalibration
-from calibration.range_curve import fit_range_curve
-from depth.obstacles import ObstacleParams
-from depth.pipeline import Pipeline
-from drivers.sim import Scene, SceneView, SimConfig, stereo_geometry
+from rigsync.calibration.model import StereoCalibration
+from rigsync.calibration.range_curve import fit_range_curve
+from rigsync.depth.obstacles import ObstacleParams
+from rigsync.depth.pipeline import Pipeline
+from rigsync.drivers.sim import Scene, SceneView, SimConfig, stereo_geometry
 
 W, H = 752, 480
 ROI = (0, 120, W, 240)
@@ -104,7 +103,7 @@ def test_from_files_with_an_opencv_file_without_image_size(tmp_path) -> None:
 
 
 def test_from_files_takes_a_rigs_parameters(tmp_path) -> None:
-    from calibration.io import save_calibration
+    from rigsync.calibration.io import save_calibration
 
     (left, right), calib = sim_pair(SimConfig())
     save_calibration(tmp_path / "calib.yaml", calib)
@@ -133,7 +132,7 @@ def test_from_files_takes_a_rigs_parameters(tmp_path) -> None:
 
 
 def test_from_files_finds_obstacles_as_the_rig_config_says(tmp_path) -> None:
-    from calibration.io import save_calibration
+    from rigsync.calibration.io import save_calibration
 
     _, calib = sim_pair(SimConfig())
     save_calibration(tmp_path / "calib.yaml", calib)

@@ -7,10 +7,9 @@ import math
 
 import numpy as np
 import pytest
-
-from depth.depth import clamp_range, disparity_to_depth, to_millimetres
-from depth.params import ScanParams
-from depth.scans import horizontal_scan, reduce_band, vertical_scan
+from rigsync.depth.depth import clamp_range, disparity_to_depth, to_millimetres
+from rigsync.depth.params import ScanParams
+from rigsync.depth.scans import horizontal_scan, reduce_band, vertical_scan
 
 W, H, F = 752, 480, 417.6
 CX, CY = (W - 1) / 2, (H - 1) / 2

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from calibration.model import StereoCalibration
-from calibration.rectify import Rectifier
-from depth.matcher import Matcher
-from depth.params import MatcherParams
-from drivers.sim import Scene, SceneView, SimConfig, code, stereo_geometry
-from drivers.sim.devices import SimCamera, SimWorld
+from rigsync.calibration.model import StereoCalibration
+from rigsync.calibration.rectify import Rectifier
+from rigsync.depth.matcher import Matcher
+from rigsync.depth.params import MatcherParams
+from rigsync.drivers.sim import Scene, SceneView, SimConfig, code, stereo_geometry
+from rigsync.drivers.sim.devices import SimCamera, SimWorld
 
 W, H = 752, 480
 
@@ -117,7 +116,7 @@ def test_images_are_reproducible_for_a_seed() -> None:
 
 
 def test_moving_box_approaches() -> None:
-    from drivers.sim import MovingBoxConfig
+    from rigsync.drivers.sim import MovingBoxConfig
 
     box = MovingBoxConfig(z_start=10.0, z_end=2.0, speed_mps=2.0)
     cfg = SimConfig(box=None, moving_boxes=[box])

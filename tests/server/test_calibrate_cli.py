@@ -13,13 +13,13 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+from rigsync.calibration.io import load_any, load_calibration, save_as
+from rigsync.calibration.model import StereoCalibration
+from rigsync.drivers.sim import SimConfig, stereo_geometry
+from rigsync.drivers.sim.board import Board, BoardRenderer, board_poses, render_pair
+from rigsync.server.cli import app
 from typer.testing import CliRunner
 
-from calibration.io import load_any, load_calibration, save_as
-from calibration.model import StereoCalibration
-from drivers.sim import SimConfig, stereo_geometry
-from drivers.sim.board import Board, BoardRenderer, board_poses, render_pair
-from server.cli import app
 from tests.conftest import free_port
 
 W, H = 752, 480
@@ -170,7 +170,7 @@ def test_guided_calibration_from_a_running_sim_rig(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "server.cli",
+            "rigsync.server.cli",
             "serve",
             "--config",
             str(cfg),
@@ -198,7 +198,7 @@ def test_guided_calibration_from_a_running_sim_rig(tmp_path: Path) -> None:
             [
                 sys.executable,
                 "-m",
-                "server.cli",
+                "rigsync.server.cli",
                 "calibrate",
                 "--rig",
                 "cal",

@@ -5,10 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from rigsync.server.app import version
+from rigsync.server.cli import app
 from typer.testing import CliRunner
-
-from server.app import version
-from server.cli import app
 
 runner = CliRunner()
 
@@ -44,10 +43,9 @@ def test_depth_command_writes_every_output(tmp_path: Path) -> None:
 
     import cv2
     import numpy as np
-
-    from calibration.io import save_as
-    from calibration.model import StereoCalibration
-    from drivers.sim import Scene, SceneView, SimConfig, stereo_geometry
+    from rigsync.calibration.io import save_as
+    from rigsync.calibration.model import StereoCalibration
+    from rigsync.drivers.sim import Scene, SceneView, SimConfig, stereo_geometry
 
     cfg = SimConfig()
     g = stereo_geometry(cfg, 752, 480)

@@ -8,10 +8,9 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from rigsync.server.cli import app
+from rigsync.server.config import ConfigError, SimRig, UEyePairRig, ZedRig, load_config
 from typer.testing import CliRunner
-
-from server.cli import app
-from server.config import ConfigError, SimRig, UEyePairRig, ZedRig, load_config
 
 RIG = """\
 rigs:
@@ -292,7 +291,7 @@ def test_check_config_cli(tmp_path: Path) -> None:
 def test_check_config_console_script_exit_codes(tmp_path: Path) -> None:
     bad = write(tmp_path, "scan: {range_min: 3, range_max: 1}")
     proc = subprocess.run(
-        [sys.executable, "-m", "server.cli", "check-config", str(bad)],
+        [sys.executable, "-m", "rigsync.server.cli", "check-config", str(bad)],
         capture_output=True,
         text=True,
         check=False,

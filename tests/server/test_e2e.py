@@ -14,8 +14,8 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+from rigsync.drivers.sim import code
 
-from drivers.sim import code
 from tests.conftest import free_port
 
 BOX_M = 4.0
@@ -29,7 +29,7 @@ def service() -> Iterator[httpx.Client]:
         [
             sys.executable,
             "-m",
-            "server.cli",
+            "rigsync.server.cli",
             "serve",
             "--port",
             str(port),

@@ -9,10 +9,9 @@ import time
 
 import pytest
 from fastapi.testclient import TestClient
-
-from server.app import create_app
-from server.config import ConfigFile, SimRig, UEyePairRig
-from server.manager import ManagedRig, worker_cores
+from rigsync.server.app import create_app
+from rigsync.server.config import ConfigFile, SimRig, UEyePairRig
+from rigsync.server.manager import ManagedRig, worker_cores
 
 
 def test_rig_without_drivers_fails_alone() -> None:

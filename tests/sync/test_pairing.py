@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-
-from drivers.base import Frame, TriggerPulse
-from sync.pairing import Pairer
-from sync.triggers import TriggerBook
+from rigsync.drivers.base import Frame, TriggerPulse
+from rigsync.sync.pairing import Pairer
+from rigsync.sync.triggers import TriggerBook
 
 MS = 1_000_000
 IMG = np.zeros((2, 2), np.uint8)

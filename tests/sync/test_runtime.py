@@ -9,11 +9,10 @@ import threading
 import time
 
 import pytest
-
-from drivers.base import Camera, Frame
-from drivers.sim import SimCamera, SimConfig, SimTrigger, SimWorld, code
-from sync.pairing import StereoPair
-from sync.runtime import RigRuntime, RigState
+from rigsync.drivers.base import Camera, Frame
+from rigsync.drivers.sim import SimCamera, SimConfig, SimTrigger, SimWorld, code
+from rigsync.sync.pairing import StereoPair
+from rigsync.sync.runtime import RigRuntime, RigState
 
 
 class Recording:

@@ -1,0 +1,35 @@
+"""What the ``rigsync`` commands print: plain lines that are never wrapped and never
+read as markup.
+
+Users grep command errors and scripts parse them and the ``--json`` output, so an
+error is one line whatever the terminal width or the length of the path in it, and
+user text (a file name such as ``[bold]x.png``) is printed as it is. Rich stays for
+what is meant for eyes only: tables and progress bars.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import typer
+
+
+def fail(message: str) -> typer.Exit:
+    """Say what is wrong on stderr; ``raise fail(...)`` exits with status 2."""
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(2)
+
+
+def warn(message: str) -> None:
+    typer.echo(f"warning: {message}", err=True)
+
+
+def line(message: str, err: bool = False) -> None:
+    """One plain line, on stdout or stderr."""
+    typer.echo(message, err=err)
+
+
+def print_json(doc: Any) -> None:
+    """One JSON object on one line of stdout."""
+    typer.echo(json.dumps(doc, default=str))
