@@ -1,0 +1,36 @@
+"""Files the ``rigsync`` commands read and write, with errors that name the
+option, the path and what was wrong, and nothing from OpenCV's own log.
+
+``cv2.imread`` prints ``[ WARN ] findDecoder ...`` for a missing file before
+returning None, and says nothing of why; reading the bytes ourselves gives
+the operating system's reason (no such file, a folder, permission denied)
+and decoding them with ``cv2.imdecode`` is silent.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+class ImageReadError(ValueError):
+    """An image that could not be read; the message names the path and why."""
+
+
+def read_image(path: Path | str, flags: int = cv2.IMREAD_GRAYSCALE) -> np.ndarray:
+    """Decode one image file (8-bit grey by default)."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except IsADirectoryError:
+        raise ImageReadError(f"{p}: is a folder, not an image") from None
+    except FileNotFoundError:
+        raise ImageReadError(f"{p}: no such file") from None
+    except OSError as exc:
+        raise ImageReadError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
+    if image is None:
+        raise ImageReadError(f"{p}: not an image OpenCV can decode ({len(data)} bytes)")
+    return image
