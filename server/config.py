@@ -1,6 +1,12 @@
 """Rig configuration files: YAML holding a list of rigs, validated by pydantic.
 
-Every value is checked and unknown keys are refused. Problems come back as
+Every value is checked and unknown keys are refused. Types are strict: a
+number is a YAML number (``"5"`` and ``true`` are not), a whole-number field
+takes a YAML integer (``5``, not ``5.0``; a float field takes either), a
+true/false field takes ``true`` or ``false``, and no number may be ``.inf`` or
+``.nan`` (``null`` says "none" or "no limit" where a field allows it). YAML's own
+traps are refused too: a key given twice in one mapping (with both lines), an
+alias inside the node it names, a file that is not text. Problems come back as
 :class:`ConfigIssue` records with the dotted path, the line in the file and a
 message that names what was expected and what was found, e.g.
 ``rigs.yaml:7: rigs[0].matcher.block_size: must be odd, got 4``.
@@ -11,6 +17,8 @@ given in part is completed from its kind's defaults, not from another kind's.
 
 from __future__ import annotations
 
+import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
@@ -199,8 +207,10 @@ class ConfigIssue:
     message: str
 
     def format(self, filename: str) -> str:
+        """``FILE:LINE: path: message`` on one line (a newline in a key is shown as \\n)."""
         where = f"{filename}:{self.line}" if self.line is not None else filename
-        return f"{where}: {self.path}: {self.message}" if self.path else f"{where}: {self.message}"
+        text = f"{where}: {self.path}: {self.message}" if self.path else f"{where}: {self.message}"
+        return text.replace("\r", "\\r").replace("\n", "\\n")
 
 
 class ConfigError(Exception):
@@ -210,20 +220,91 @@ class ConfigError(Exception):
         super().__init__("\n".join(i.format(filename) for i in issues))
 
 
-def _positions(node: yaml.Node, path: tuple[Any, ...] = (), out: dict | None = None) -> dict:
-    """Map every path in the document to its 1-based line: the key's line for
-    mapping entries, the item's line for sequence items."""
-    out = {} if out is None else out
-    out.setdefault(path, node.start_mark.line + 1)
-    if isinstance(node, yaml.MappingNode):
+MAX_VALUES = 100_000  # values a document may expand to through its aliases
+
+
+def _positions(node: yaml.Node) -> tuple[dict[tuple[Any, ...], int], list[ConfigIssue]]:
+    """Map every path in the document to its 1-based line (the key's line for
+    mapping entries, the item's line for sequence items), and find what YAML
+    allows but a config must not hold: a key given twice in one mapping (YAML
+    loaders keep the last one silently), an alias inside the node it names
+    (a structure that contains itself) and aliases that expand to more than
+    :data:`MAX_VALUES` values."""
+    out: dict[tuple[Any, ...], int] = {}
+    issues: list[ConfigIssue] = []
+    visits = 0
+    on_path: set[int] = set()  # the nodes being walked, to catch a node inside itself
+    reported: set[int] = set()  # duplicate keys already reported
+
+    def walk(node: yaml.Node, path: tuple[Any, ...], merged: bool = False) -> bool:
+        nonlocal visits
+        visits += 1
+        if visits > MAX_VALUES:
+            return False
+        if id(node) in on_path:
+            issues.append(
+                ConfigIssue(
+                    _dotted(path),
+                    out.get(path, node.start_mark.line + 1),
+                    "an alias to a node that contains it (a structure that holds itself); "
+                    "expected plain values",
+                )
+            )
+            return True
+        if not merged:
+            out.setdefault(path, node.start_mark.line + 1)
+        on_path.add(id(node))
+        try:
+            if isinstance(node, yaml.MappingNode):
+                return walk_mapping(node, path, merged)
+            if isinstance(node, yaml.SequenceNode):
+                return all(walk(item, (*path, i)) for i, item in enumerate(node.value))
+            return True
+        finally:
+            on_path.discard(id(node))
+
+    def walk_mapping(node: yaml.MappingNode, path: tuple[Any, ...], merged: bool) -> bool:
+        seen: dict[tuple[str, Any], int] = {}
+        merges: list[yaml.Node] = []
         for key, value in node.value:
-            sub = (*path, key.value)
-            out[sub] = key.start_mark.line + 1
-            _positions(value, sub, out)
-    elif isinstance(node, yaml.SequenceNode):
-        for i, item in enumerate(node.value):
-            _positions(item, (*path, i), out)
-    return out
+            if key.tag == "tag:yaml.org,2002:merge":  # ``<<: *base``: keys given here win
+                merges += value.value if isinstance(value, yaml.SequenceNode) else [value]
+                continue
+            scalar = isinstance(key, yaml.ScalarNode)
+            sub = (*path, key.value if scalar else "?")
+            line = key.start_mark.line + 1
+            ident = (key.tag, key.value) if scalar else ("", id(key))
+            if ident in seen:
+                if id(key) not in reported:  # an aliased mapping is walked once per use
+                    reported.add(id(key))
+                    issues.append(
+                        ConfigIssue(
+                            _dotted(sub),
+                            line,
+                            f"given twice, on lines {seen[ident]} and {line}; "
+                            "expected each key once",
+                        )
+                    )
+            else:
+                seen[ident] = line
+            if merged:
+                out.setdefault(sub, line)
+            else:
+                out[sub] = line
+            if not walk(value, sub, merged):
+                return False
+        return all(walk(source, path, merged=True) for source in merges)
+
+    if not walk(node, ()):
+        issues.append(
+            ConfigIssue(
+                "",
+                1,
+                f"the document's aliases expand to more than {MAX_VALUES} values; "
+                "expected a rig config",
+            )
+        )
+    return out, issues
 
 
 def _dotted(loc: tuple[Any, ...]) -> str:
@@ -273,6 +354,14 @@ _RIG_BY_KIND: dict[Any, type[_RigBase]] = {
 }
 
 
+_EXPECTED = {  # strict types, worded for a YAML file
+    "int_type": "a whole number",
+    "int_from_float": "a whole number",
+    "float_type": "a number",
+    "bool_type": "true or false",
+}
+
+
 def _message(err: dict[str, Any], data: Any, loc: tuple[Any, ...]) -> str:
     kind = err["type"]
     if kind == "extra_forbidden":
@@ -282,6 +371,9 @@ def _message(err: dict[str, Any], data: Any, loc: tuple[Any, ...]) -> str:
         return f"must be one of {', '.join(RIG_KINDS)}, got {err['ctx']['tag']!r}"
     if kind == "union_tag_not_found":
         return f"required key 'kind' missing (one of {', '.join(RIG_KINDS)})"
+    expected = _EXPECTED.get(kind)
+    if expected is not None:
+        return f"must be {expected}, got {err.get('input')!r}"
     return error_message(err)
 
 
@@ -293,6 +385,34 @@ def _strip_tags(loc: tuple[Any, ...]) -> tuple[Any, ...]:
             continue
         out.append(part)
     return tuple(out)
+
+
+def _plain_values(data: Any) -> tuple[Any, list[tuple[tuple[Any, ...], str]]]:
+    """The document as JSON values, and the values a config must not hold:
+    infinities and NaN (every number in a rig config is a finite quantity; "no
+    limit" is ``null``) and what YAML reads as dates or bytes. Each refused value
+    becomes ``null`` in the copy, so it is reported once, as itself."""
+    refused: list[tuple[tuple[Any, ...], str]] = []
+
+    def plain(value: Any, loc: tuple[Any, ...]) -> Any:
+        if isinstance(value, dict):
+            out = {}
+            for k, v in value.items():
+                key = k if isinstance(k, str) else str(k)
+                out[key] = plain(v, (*loc, key))
+            return out
+        if isinstance(value, list):
+            return [plain(v, (*loc, i)) for i, v in enumerate(value)]
+        if isinstance(value, float) and not math.isfinite(value):
+            refused.append((loc, f"must be a finite number, got {value!r}"))
+            return None
+        if value is None or isinstance(value, str | int | float):
+            return value
+        kind = type(value).__name__  # a date, a timestamp, !!binary bytes, a !!set
+        refused.append((loc, f"YAML reads {value} as a {kind}; quote it to give text"))
+        return None
+
+    return plain(data, ()), refused
 
 
 def validate_document(
@@ -307,13 +427,18 @@ def validate_document(
                 return positions[loc[:n]]
         return None
 
-    issues: list[ConfigIssue] = []
+    plain, refused = _plain_values(data)
+    issues = [ConfigIssue(_dotted(loc), line(loc), message) for loc, message in refused]
     config: ConfigFile | None = None
     try:
-        config = ConfigFile.model_validate(data)
+        # strict: "5" is not a number, true is not 1, 5.0 is not an integer; JSON
+        # mode, so a YAML list still gives a tuple and a string a path
+        config = ConfigFile.model_validate_json(json.dumps(plain, allow_nan=False), strict=True)
     except ValidationError as exc:
         for err in exc.errors():
             loc = _strip_tags(tuple(err["loc"]))
+            if any(loc[: len(r)] == r for r, _ in refused):
+                continue  # reported above, as the value it was
             if err["type"] in ("union_tag_invalid", "union_tag_not_found"):
                 loc = (*loc, "kind")
             issues.append(ConfigIssue(_dotted(loc), line(loc), _message(err, data, loc)))
@@ -365,25 +490,73 @@ def resolve_paths(config: ConfigFile, base_dir: Path) -> None:
             rig.range_curve = base_dir / rig.range_curve
 
 
+def _read_text(path: Path) -> str:
+    """The file's text; a file that is not UTF-8 text (an image, a binary) is
+    refused with the line and offset of the first byte that is not."""
+    name = str(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(
+            name, [ConfigIssue("", None, f"cannot read: {exc.strerror or exc}")]
+        ) from None
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise ConfigError(
+            name,
+            [
+                ConfigIssue(
+                    "",
+                    line,
+                    f"not a UTF-8 text file (byte 0x{raw[exc.start]:02x} at offset {exc.start}); "
+                    "expected a YAML rig config",
+                )
+            ],
+        ) from None
+
+
+def _parse(name: str, text: str) -> tuple[yaml.Node | None, Any]:
+    """The document's node tree (for lines) and its data, or the YAML error with its line."""
+
+    def refuse(line: int | None, message: str) -> ConfigError:
+        return ConfigError(name, [ConfigIssue("", line, " ".join(message.split()))])
+
+    try:
+        return yaml.compose(text, Loader=yaml.SafeLoader), yaml.safe_load(text)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark
+        raise refuse(mark.line + 1 if mark else None, f"invalid YAML: {exc.problem}") from None
+    except yaml.reader.ReaderError as exc:  # a control character: not a text file
+        line = text[: exc.position].count("\n") + 1
+        raise refuse(
+            line,
+            f"not a YAML text file (character #x{exc.character:04x} at offset {exc.position}); "
+            "expected a YAML rig config",
+        ) from None
+    except yaml.YAMLError as exc:
+        raise refuse(None, f"invalid YAML: {exc}") from None
+    except RecursionError:
+        raise refuse(None, "invalid YAML: nested too deeply; expected a rig config") from None
+
+
 def load_config(path: Path | str) -> ConfigFile:
     """Read and validate a config file; :class:`ConfigError` lists every problem."""
     path = Path(path)
     name = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(name, [ConfigIssue("", None, f"cannot read: {exc.strerror}")]) from None
-    try:
-        node = yaml.compose(text)
-        data = yaml.safe_load(text)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark
-        raise ConfigError(
-            name, [ConfigIssue("", mark.line + 1 if mark else None, f"invalid YAML: {exc.problem}")]
-        ) from None
+    node, data = _parse(name, _read_text(path))
     if node is None or data is None:
         raise ConfigError(name, [ConfigIssue("", 1, "empty file: expected a mapping with 'rigs'")])
-    config, issues = validate_document(data, _positions(node), path.parent)
+    try:
+        positions, issues = _positions(node)
+        if issues:  # the data would hold only one of two duplicate keys, or itself
+            raise ConfigError(name, sorted(issues, key=lambda i: (i.line or 0, i.path)))
+        config, issues = validate_document(data, positions, path.parent)
+    except RecursionError:
+        raise ConfigError(
+            name, [ConfigIssue("", None, "nested too deeply; expected a rig config")]
+        ) from None
     if issues:
         raise ConfigError(name, issues)
     assert config is not None

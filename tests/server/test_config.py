@@ -8,6 +8,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from rigsync.depth.params import MatcherParams
 from rigsync.server.cli import app
 from rigsync.server.config import ConfigError, SimRig, UEyePairRig, ZedRig, load_config
 from typer.testing import CliRunner
@@ -124,12 +125,8 @@ CASES = [
         "matcher: {blocksize: 5}",
         "sim",
         False,
-        "4: rigs[0].matcher.blocksize: unknown key; expected one of: algorithm, mode, channels, "
-        "min_disparity, num_disparities, block_size, p1, p2, disp12_max_diff, pre_filter_cap, "
-        "uniqueness_ratio, speckle_window_size, speckle_range, left_edge, strips, strip_overlap, "
-        "adaptive, adaptive_min, "
-        "pre_filter_type, pre_filter_size, "
-        "texture_threshold",
+        "4: rigs[0].matcher.blocksize: unknown key; expected one of: "
+        + ", ".join(MatcherParams.model_fields),
     ),
     (
         "colour: red",
@@ -298,3 +295,172 @@ def test_check_config_console_script_exit_codes(tmp_path: Path) -> None:
     )
     assert proc.returncode == 2
     assert "rigs[0].scan.range_max: must be greater than range_min (3), got 1" in proc.stderr
+
+
+# -- strict values: numbers are numbers, and finite --------------------------------------
+
+# (block, key, a good value) for fields of every block; the bad values below are derived
+# from the field's type, not from the loader's output
+INT_FIELDS = [
+    ("matcher", "block_size", "7"),
+    ("matcher", "num_disparities", "32"),
+    ("scan", "num_lines_h", "9"),
+    ("obstacles", "outlier_k", "8"),
+    ("cameras", "width", "640"),
+]
+FLOAT_FIELDS = [
+    ("scan", "range_max", "20.0"),
+    ("scan", "mode_bin_m", "0.1"),
+    ("obstacles", "stop_distance_m", "1.0"),
+    ("obstacles", "eps0_m", "0.1"),
+    ("cameras", "exposure_ms", "1.0"),
+    ("trigger", "rate_hz", "10.0"),
+    ("sim", "baseline_m", "0.3"),
+]
+
+
+def _block(block: str, key: str, value: str) -> str:
+    extra = "port: 'sim://', " if block == "trigger" else ""
+    return f"{block}: {{{extra}{key}: {value}}}"
+
+
+@pytest.mark.parametrize(("block", "key", "good"), INT_FIELDS + FLOAT_FIELDS)
+def test_a_number_given_as_text_or_true_is_refused(
+    tmp_path: Path, block: str, key: str, good: str
+) -> None:
+    load_config(write(tmp_path, _block(block, key, good)))  # the control: a number is taken
+    want = "a whole number" if (block, key, good) in INT_FIELDS else "a number"
+    for value, shown in ((f'"{good}"', repr(good)), ("true", "True"), ("false", "False")):
+        path = write(tmp_path, _block(block, key, value))
+        assert issues(path) == [f"rig.yaml:4: rigs[0].{block}.{key}: must be {want}, got {shown}"]
+
+
+@pytest.mark.parametrize(("block", "key", "good"), INT_FIELDS + FLOAT_FIELDS)
+def test_infinity_and_nan_are_refused(tmp_path: Path, block: str, key: str, good: str) -> None:
+    for value, shown in ((".inf", "inf"), ("-.inf", "-inf"), (".nan", "nan")):
+        path = write(tmp_path, _block(block, key, value))
+        assert issues(path) == [
+            f"rig.yaml:4: rigs[0].{block}.{key}: must be a finite number, got {shown}"
+        ]
+
+
+@pytest.mark.parametrize(("block", "key", "good"), INT_FIELDS)
+def test_a_whole_number_field_takes_a_yaml_integer(
+    tmp_path: Path, block: str, key: str, good: str
+) -> None:
+    path = write(tmp_path, _block(block, key, f"{good}.0"))
+    assert issues(path) == [
+        f"rig.yaml:4: rigs[0].{block}.{key}: must be a whole number, got {float(good)!r}"
+    ]
+
+
+def test_an_integer_is_taken_for_a_float_field(tmp_path: Path) -> None:
+    cfg = load_config(write(tmp_path, "scan: {range_max: 20}\nobstacles: {stop_distance_m: 2}"))
+    assert cfg.rigs[0].scan.range_max == 20.0 and cfg.rigs[0].obstacles.stop_distance_m == 2.0
+
+
+def test_true_false_fields_take_only_true_or_false(tmp_path: Path) -> None:
+    assert load_config(write(tmp_path, "obstacles: {enabled: true}")).rigs[0].obstacles.enabled
+    for value, shown in (('"yes"', "'yes'"), ("1", "1"), ('"true"', "'true'")):
+        path = write(tmp_path, f"obstacles: {{enabled: {value}}}")
+        assert issues(path) == [
+            f"rig.yaml:4: rigs[0].obstacles.enabled: must be true or false, got {shown}"
+        ]
+
+
+def test_strict_types_keep_lists_as_tuples_and_text_as_paths(tmp_path: Path) -> None:
+    (tmp_path / "calib.yaml").write_text("x")
+    cfg = load_config(
+        write(
+            tmp_path,
+            "roi: [0, 100, 752, 200]\ncalibration: calib.yaml\n"
+            "sim: {distortion: [0, 0, 0, 0, 0], box: {x: [-1, 1], z: 5}}",
+        )
+    )
+    rig = cfg.rigs[0]
+    assert rig.roi == (0, 100, 752, 200)
+    assert rig.calibration == tmp_path / "calib.yaml"
+    assert rig.sim.distortion == (0.0,) * 5 and rig.sim.box.x == (-1.0, 1.0)
+
+
+def test_a_yaml_date_is_not_taken_for_text(tmp_path: Path) -> None:
+    path = write(tmp_path, "calibration: 2024-01-01")
+    assert issues(path) == [
+        "rig.yaml:4: rigs[0].calibration: YAML reads 2024-01-01 as a date; quote it to give text"
+    ]
+
+
+# -- YAML's own traps ---------------------------------------------------------------------
+
+
+def test_a_key_given_twice_is_refused_with_both_lines(tmp_path: Path) -> None:
+    path = write(tmp_path, "matcher: {block_size: 5}\nscan: {range_max: 20}\nmatcher:\n  p1: 2")
+    assert issues(path) == [
+        "rig.yaml:6: rigs[0].matcher: given twice, on lines 4 and 6; expected each key once"
+    ]
+    nested = write(tmp_path, "matcher:\n  block_size: 5\n  block_size: 7")
+    assert issues(nested) == [
+        "rig.yaml:6: rigs[0].matcher.block_size: given twice, on lines 5 and 6; "
+        "expected each key once"
+    ]
+
+
+def test_a_merge_key_may_be_overridden(tmp_path: Path) -> None:
+    """``<<: *base`` then a key of its own is YAML's way to override, not a duplicate."""
+    path = tmp_path / "merge.yaml"
+    path.write_text(
+        "base: &base {block_size: 7, num_disparities: 32}\n"
+        "rigs:\n  - name: a\n    kind: sim\n    matcher: {<<: *base, block_size: 9}\n"
+    )
+    with pytest.raises(ConfigError) as info:
+        load_config(path)  # "base" is no config key: the merge itself is accepted
+    assert [i.format("merge.yaml") for i in info.value.issues] == [
+        "merge.yaml:1: base: unknown key; expected one of: rigs"
+    ]
+    path.write_text(
+        "rigs:\n  - name: a\n    kind: sim\n    scan: &s {range_max: 20}\n"
+        "  - name: b\n    kind: sim\n    matcher: {block_size: 9}\n"
+        "    scan: {<<: *s, range_max: 25}\n"
+    )
+    a, b = load_config(path).rigs
+    assert (a.scan.range_max, b.scan.range_max, b.matcher.block_size) == (20.0, 25.0, 9)
+
+
+def test_an_alias_inside_itself_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "loop.yaml"
+    path.write_text("rigs:\n  - &rig\n    name: a\n    kind: sim\n    sim: *rig\n")
+    assert issues(path) == [
+        "loop.yaml:5: rigs[0].sim: an alias to a node that contains it "
+        "(a structure that holds itself); expected plain values"
+    ]
+
+
+def test_aliases_that_expand_without_end_are_refused(tmp_path: Path) -> None:
+    rows = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"]
+    rows += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, 9)]
+    path = tmp_path / "laughs.yaml"
+    path.write_text("\n".join(rows) + "\n")
+    assert issues(path) == [
+        "laughs.yaml:1: the document's aliases expand to more than 100000 values; "
+        "expected a rig config"
+    ]
+
+
+def test_a_binary_file_is_refused(tmp_path: Path) -> None:
+    png = tmp_path / "image.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    assert issues(png) == [
+        "image.png:1: not a UTF-8 text file (byte 0x89 at offset 0); expected a YAML rig config"
+    ]
+    nul = tmp_path / "nul.yaml"
+    nul.write_bytes(b"rigs:\n  - name: a\x00\n")
+    assert issues(nul) == [
+        "nul.yaml:2: not a YAML text file (character #x0000 at offset 17); "
+        "expected a YAML rig config"
+    ]
+
+
+def test_a_newline_in_a_key_stays_on_one_line(tmp_path: Path) -> None:
+    path = write(tmp_path, 'matcher: {"block\\nsize": 5}')
+    (text,) = issues(path)
+    assert "\n" not in text and text.startswith("rig.yaml:4: rigs[0].matcher.block\\nsize: unknown")
