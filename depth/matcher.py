@@ -2,20 +2,28 @@
 
 OpenCV returns 16x fixed-point disparities with ``(min_disparity - 1) * 16``
 for "no match". Here disparities are float32 pixels with NaN where there is
-no match, so an invalid pixel can never pass for a zero disparity.
+no match, so an invalid pixel can never pass for a zero disparity; pixels of
+the left view without texture (:mod:`depth.texture`) are no match either.
+
+A matcher that splits rows into strips owns a thread pool: ``close()`` it
+(or use it as a context manager); a finalizer shuts the pool down if the
+matcher is dropped unclosed.
 """
 
 from __future__ import annotations
 
 import itertools
 import os
+import weakref
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from types import TracebackType
 
 import cv2
 import numpy as np
 
 from .params import MatcherParams, single_threaded
+from .texture import contrast_window, local_contrast, mask_untextured
 
 _MODES = {
     "sgbm": cv2.StereoSGBM_MODE_SGBM,
@@ -25,6 +33,8 @@ _MODES = {
 }
 
 Roi = tuple[int, int, int, int]  # x, y, w, h
+
+_pool_ids = itertools.count(1)
 
 
 def create_matcher(p: MatcherParams, *, speckle: bool = True) -> cv2.StereoMatcher:
@@ -117,7 +127,12 @@ class Matcher:
     Strips: OpenCV matches SGBM modes sgbm and hh in one thread, so the rows
     are split into ``strips`` strips (``auto``: one per core) matched at once,
     each by its own OpenCV matcher (OpenCV releases the GIL); speckles are
-    filtered once over the merged result, as OpenCV would.
+    filtered once over the merged result, as OpenCV would. The strips run on
+    a pool of ``strips - 1`` threads named ``thread_name_prefix``, made at
+    the first split match and shut down by :meth:`close`.
+
+    Texture: pixels whose left-view block has a local contrast below
+    ``min_contrast`` get no disparity (see :mod:`depth.texture`).
     """
 
     def __init__(
@@ -136,6 +151,45 @@ class Matcher:
         self._matcher = create_matcher(params)
         self._strip_matchers: list[cv2.StereoMatcher] = []
         self._pool: ThreadPoolExecutor | None = None
+        self._finalizer: weakref.finalize | None = None
+        self._closed = False
+        self.thread_name_prefix = f"rigsync-strip-{next(_pool_ids)}"
+
+    def close(self) -> None:
+        """Shut the strip pool down and wait for its threads; a closed matcher
+        refuses to match. Twice is fine."""
+        self._closed = True
+        if self._finalizer is not None:
+            self._finalizer.detach()
+            self._finalizer = None
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> Matcher:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def _executor(self) -> ThreadPoolExecutor:
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(
+                self.strips - 1, thread_name_prefix=self.thread_name_prefix
+            )
+            # the pool's own method, not one of self's: the finalizer must not
+            # keep the matcher alive; it may run in any thread, so it does not wait
+            self._finalizer = weakref.finalize(self, self._pool.shutdown, wait=False)
+        return self._pool
 
     def set_num_disparities(self, n: int) -> None:
         """Change the search range in place (adaptive range); cheap in OpenCV."""
@@ -150,9 +204,25 @@ class Matcher:
             return 0
         return max(0, self.params.min_disparity + self.num_disparities)
 
-    def compute_band(self, left: np.ndarray, right: np.ndarray, x0: int, x1: int) -> np.ndarray:
+    def contrast(self, band: np.ndarray) -> np.ndarray:
+        """The local contrast :meth:`compute_band` masks with, of a band's columns."""
+        return local_contrast(band, contrast_window(self.params))
+
+    def compute_band(
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        x0: int,
+        x1: int,
+        *,
+        contrast: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Disparity (float32 px, NaN = none) of columns ``[x0, x1)`` of two
-        rectified bands of rows (full image width)."""
+        rectified bands of rows (full image width). ``contrast``: the local
+        contrast of ``left[:, x0:x1]`` (:meth:`contrast`), when the caller has
+        it already; otherwise it is computed here (unless ``min_contrast`` is 0)."""
+        if self._closed:
+            raise RuntimeError("matcher is closed")
         pad = self.pad
         start = max(0, x0 - pad)
         real = x0 - start  # real pixels available left of the ROI
@@ -170,6 +240,10 @@ class Matcher:
             reach = np.arange(x1 - x0, dtype=np.float32) + real - self.params.block_size // 2
             with np.errstate(invalid="ignore"):
                 disp[disp > reach[None, :]] = np.nan
+        if self.params.min_contrast > 0:
+            if contrast is None:
+                contrast = self.contrast(left[:, x0:x1])
+            mask_untextured(disp, contrast, self.params.min_contrast)
         return disp
 
     def _compute_fixed(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
@@ -181,14 +255,13 @@ class Matcher:
             m = create_matcher(self.params, speckle=False)
             m.setNumDisparities(self.num_disparities)
             self._strip_matchers.append(m)
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(self.strips - 1, thread_name_prefix="rigsync-strip")
+        pool = self._executor()
 
         def rows(s: Strip) -> tuple[np.ndarray, np.ndarray]:
             return left[s.start : s.stop], right[s.start : s.stop]
 
         first, *rest = zip(self._strip_matchers, plan, strict=False)
-        jobs = [self._pool.submit(m.compute, *rows(s)) for m, s in rest]
+        jobs = [pool.submit(m.compute, *rows(s)) for m, s in rest]
         parts = [first[0].compute(*rows(first[1])), *(j.result() for j in jobs)]
         out = np.empty(left.shape[:2], dtype=np.int16)
         for s, part in zip(plan, parts, strict=True):

@@ -311,8 +311,13 @@ def avoidance_hint(
        ``{"action": "steer", "bearing_deg": its centre (positive left),
        "sector_deg", "free_distance_m": its smallest range (+inf counts as
        range_max), "nearest_m"}``.
-    3. No sector wide enough -> ``{"action": "stop", "nearest_m",
-       "widest_sector_deg"}``.
+    3. No free sector wide enough, but one would be if the NaN bins were
+       free: the scan does not know what lies where it would steer, so ->
+       ``{"action": "unknown", "reason", "nearest_m", "widest_sector_deg",
+       "unknown_deg"}`` (``unknown_deg``: how much of the field is NaN). A
+       scan with no information at all (a blind pair) says so here.
+    4. Otherwise the returns themselves block every way: ->
+       ``{"action": "stop", "nearest_m", "widest_sector_deg"}``.
 
     Values are JSON-ready: a non-finite ``nearest_m`` (no return at all) is
     None. Angles are the scan's (bins from ``angle_min`` by
@@ -336,29 +341,71 @@ def avoidance_hint(
     clear = CLEAR_RANGE_FRACTION * scan.range_max if clear_range_m is None else clear_range_m
     with np.errstate(invalid="ignore"):
         free = (ranges == np.inf) | (np.isfinite(ranges) & (ranges > clear))
+    unknown = np.isnan(ranges)
     step_deg = math.degrees(abs(scan.angle_increment))
-    best: tuple[float, float, int, int] | None = None  # (-width, |centre|, start, stop)
-    for a, b in _runs(free):
+    best = _widest(free, angles, step_deg)
+    widest = -best[0] if best is not None else 0.0
+    if best is not None and widest >= free_sector_min_deg:
+        _, _, a, b = best
+        inside = np.where(np.isfinite(ranges[a:b]), ranges[a:b], scan.range_max)
+        return {
+            "action": "steer",
+            "bearing_deg": math.degrees(float(angles[a] + angles[b - 1]) / 2),
+            "sector_deg": widest,
+            "free_distance_m": float(inside.min()),
+            "nearest_m": _num(nearest),
+        }
+    maybe = _widest(free | unknown, angles, step_deg)
+    if maybe is not None and -maybe[0] >= free_sector_min_deg:
+        unknown_deg = int(unknown.sum()) * step_deg
+        if unknown.all():
+            reason = "no valid range in the scan"
+        else:
+            _, _, a, b = maybe
+            centre = math.degrees(float(angles[a] + angles[b - 1]) / 2)
+            reason = (
+                f"no information in the {-maybe[0]:.1f} deg sector at {centre:+.1f} deg "
+                f"({unknown_deg:.1f} deg of the field invalid); "
+                f"widest known free sector {widest:.1f} deg"
+            )
+        return {
+            "action": "unknown",
+            "reason": reason,
+            "nearest_m": _num(nearest),
+            "widest_sector_deg": widest,
+            "unknown_deg": unknown_deg,
+        }
+    return {"action": "stop", "nearest_m": _num(nearest), "widest_sector_deg": widest}
+
+
+def _widest(
+    mask: np.ndarray, angles: np.ndarray, step_deg: float
+) -> tuple[float, float, int, int] | None:
+    """The widest run of ``mask`` as (-width deg, |centre| deg, start, stop),
+    ties to the run nearer the axis; None without any."""
+    best: tuple[float, float, int, int] | None = None
+    for a, b in _runs(mask):
         centre = math.degrees(float(angles[a] + angles[b - 1]) / 2)
         key = (-(b - a) * step_deg, abs(centre), a, b)
         if best is None or key < best:
             best = key
-    widest = -best[0] if best is not None else 0.0
-    if best is None or widest < free_sector_min_deg:
-        return {"action": "stop", "nearest_m": _num(nearest), "widest_sector_deg": widest}
-    _, _, a, b = best
-    inside = np.where(np.isfinite(ranges[a:b]), ranges[a:b], scan.range_max)
-    return {
-        "action": "steer",
-        "bearing_deg": math.degrees(float(angles[a] + angles[b - 1]) / 2),
-        "sector_deg": widest,
-        "free_distance_m": float(inside.min()),
-        "nearest_m": _num(nearest),
-    }
+    return best
 
 
-def hint_for(scan: LaserScan, params: ObstacleParams) -> dict[str, Any]:
-    """:func:`avoidance_hint` with the keywords of an ``obstacles:`` block."""
+def hint_for(
+    scan: LaserScan, params: ObstacleParams, *, blind: str | None = None
+) -> dict[str, Any]:
+    """:func:`avoidance_hint` with the keywords of an ``obstacles:`` block;
+    ``blind`` (a pipeline result's ``blind``) makes the hint ``unknown`` with
+    that reason, whatever the scan holds."""
+    if blind is not None:
+        return {
+            "action": "unknown",
+            "reason": f"blind pair: {blind}",
+            "nearest_m": None,
+            "widest_sector_deg": 0.0,
+            "unknown_deg": math.degrees(abs(scan.angle_increment)) * len(scan.ranges),
+        }
     return avoidance_hint(
         scan,
         stop_distance_m=params.stop_distance_m,

@@ -9,7 +9,8 @@ disparity -> range curve (:mod:`calibration.range_curve`), and an optional
 pair of row homographies (:func:`calibration.autorect.row_homographies`,
 estimated on the rotated views) straightens the pair first. The horizontal
 scan covers the full circle: the azimuth of a column is linear in it, 0 at
-the centre column, positive to the left.
+the centre column, positive to the left. Blind pairs are flagged and give no
+depth, as in :class:`depth.pipeline.Pipeline`.
 """
 
 from __future__ import annotations
@@ -23,8 +24,8 @@ from rigsync.calibration.range_curve import RangeCurve
 
 from .depth import clamp_range
 from .matcher import Matcher
-from .params import PANORAMIC_MATCHER, MatcherParams, ScanParams
-from .pipeline import Result, stage_timings
+from .params import MatcherParams, ScanParams, matcher_defaults
+from .pipeline import Result, match_checked, stage_timings
 from .scans import LaserScan, _band, reduce_band
 
 
@@ -49,7 +50,7 @@ class PanoramicPipeline:
         cores: int | None = None,
     ) -> None:
         self.range_curve = range_curve
-        self.matcher_params = matcher or MatcherParams(**PANORAMIC_MATCHER)
+        self.matcher_params = matcher or MatcherParams(**matcher_defaults("panoramic_pair"))
         self.scan = scan or ScanParams(hor_angle_deg=179.999, ver_angle_deg=vfov_deg * 0.999)
         self.matcher = Matcher(self.matcher_params, cores=cores)
         self.homographies = homographies
@@ -66,7 +67,8 @@ class PanoramicPipeline:
             a = cv2.warpPerspective(a, self.homographies[0], size, flags=cv2.INTER_LINEAR)
             b = cv2.warpPerspective(b, self.homographies[1], size, flags=cv2.INTER_LINEAR)
         t.append(time.perf_counter())
-        disparity = rotate_out(self.matcher.compute_band(a, b, 0, a.shape[1]))
+        band, blind, contrast = match_checked(self.matcher, a, b, 0, a.shape[1])
+        disparity = rotate_out(band)
         t.append(time.perf_counter())
         z_raw = self.range_curve.range_m(disparity).astype(np.float32)
         z = clamp_range(z_raw, self.scan.range_min, self.scan.range_max)
@@ -85,8 +87,20 @@ class PanoramicPipeline:
             ver,
             timings,
             self.matcher.num_disparities,
+            blind=blind,
+            contrast=contrast,
             raw=(top, bottom),
         )
+
+    def close(self) -> None:
+        """Shut the matcher's strip threads down; a closed pipeline refuses pairs."""
+        self.matcher.close()
+
+    def __enter__(self) -> PanoramicPipeline:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def _scan(self, z: np.ndarray, *, axis: int, stamp_ns: int) -> LaserScan:
         """Horizontal (axis 1): the full circle from rows around the middle;

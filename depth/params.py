@@ -5,57 +5,11 @@ each check says what was expected and what it got."""
 from __future__ import annotations
 
 from collections.abc import Mapping
+from types import MappingProxyType
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
-# The source rigs' matcher defaults, by rig kind (the DESIGN table).
-UAV_MATCHER: dict[str, Any] = dict(
-    algorithm="sgbm",
-    mode="sgbm",
-    min_disparity=3,
-    num_disparities=64,
-    block_size=5,
-    p1=None,
-    p2=None,
-    disp12_max_diff=1,
-    pre_filter_cap=63,
-    uniqueness_ratio=10,
-    speckle_window_size=125,
-    speckle_range=1,
-)
-ZED_MATCHER: dict[str, Any] = dict(
-    algorithm="bm",
-    min_disparity=0,
-    num_disparities=64,
-    block_size=21,
-    pre_filter_cap=31,
-    uniqueness_ratio=15,
-    speckle_window_size=100,
-    speckle_range=4,
-    disp12_max_diff=1,
-)
-PANORAMIC_MATCHER: dict[str, Any] = dict(
-    algorithm="sgbm",
-    mode="hh",
-    min_disparity=-39,
-    num_disparities=96,
-    block_size=5,
-    p1=432,
-    p2=1728,
-    uniqueness_ratio=10,
-    speckle_window_size=100,
-    speckle_range=2,
-    disp12_max_diff=1,
-    pre_filter_cap=63,
-)
-MATCHER_DEFAULTS: dict[str, dict[str, Any]] = {
-    "ueye_pair": UAV_MATCHER,
-    "sim": UAV_MATCHER,
-    "uvc_pair": UAV_MATCHER,
-    "zed": ZED_MATCHER,
-    "panoramic_pair": PANORAMIC_MATCHER,
-}
 UAV_KINDS = ("ueye_pair", "sim")  # kinds whose default ROI is the UAV rig's
 
 
@@ -125,6 +79,14 @@ class MatcherParams(BaseModel):
     pre_filter_type: Literal["xsobel", "normalized_response"] = "xsobel"
     pre_filter_size: Annotated[int, Field(ge=5, le=255)] = 9
     texture_threshold: Annotated[int, Field(ge=0)] = 10
+    # every algorithm: a pixel whose block (block_size, at least 3x3) has a grey-level
+    # standard deviation below min_contrast has no disparity (0 disables); see depth.texture
+    min_contrast: Annotated[float, Field(ge=0.0, le=255.0)] = 2.0
+    # a pair is blind (no information: scans NaN, hint unknown) when a view's mean
+    # local contrast is below blind_contrast or the share of matched pixels is below
+    # blind_valid_fraction (0 disables each)
+    blind_contrast: Annotated[float, Field(ge=0.0, le=255.0)] = 2.0
+    blind_valid_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.05
 
     @field_validator("num_disparities")
     @classmethod
@@ -229,3 +191,76 @@ class ScanParams(BaseModel):
     @classmethod
     def _angle(cls, v: float) -> float:
         return _in_open_interval(v, 0.0, 180.0)
+
+
+# The source rigs' matcher defaults (the DESIGN table): the one place they are
+# written. Each holds only what differs from MatcherParams' own defaults or
+# what the source documents state; validated here, at import.
+_UAV = MatcherParams(
+    algorithm="sgbm",
+    mode="sgbm",
+    min_disparity=3,
+    num_disparities=64,
+    block_size=5,
+    p1=None,
+    p2=None,
+    disp12_max_diff=1,
+    pre_filter_cap=63,
+    uniqueness_ratio=10,
+    speckle_window_size=125,
+    speckle_range=1,
+)
+_ZED = MatcherParams(
+    algorithm="bm",
+    min_disparity=0,
+    num_disparities=64,
+    block_size=21,
+    pre_filter_cap=31,
+    uniqueness_ratio=15,
+    speckle_window_size=100,
+    speckle_range=4,
+    disp12_max_diff=1,
+)
+_PANORAMIC = MatcherParams(
+    algorithm="sgbm",
+    mode="hh",
+    min_disparity=-39,
+    num_disparities=96,
+    block_size=5,
+    p1=432,
+    p2=1728,
+    uniqueness_ratio=10,
+    speckle_window_size=100,
+    speckle_range=2,
+    disp12_max_diff=1,
+    pre_filter_cap=63,
+)
+_KIND_MATCHERS: Mapping[str, MatcherParams] = MappingProxyType(
+    {
+        "ueye_pair": _UAV,
+        "sim": _UAV,
+        "uvc_pair": _UAV,
+        "zed": _ZED,
+        "panoramic_pair": _PANORAMIC,
+    }
+)
+
+
+def matcher_defaults(kind: str) -> dict[str, Any]:
+    """A fresh dict of the ``matcher:`` values a rig of ``kind`` starts from; a
+    config's partial ``matcher:`` block is merged over it (``{**defaults, **block}``)
+    and validated as :class:`MatcherParams`."""
+    try:
+        params = _KIND_MATCHERS[kind]
+    except KeyError:
+        known = ", ".join(_KIND_MATCHERS)
+        raise ValueError(f"rig kind {kind!r} has no matcher defaults (kinds: {known})") from None
+    return params.model_dump(exclude_unset=True)
+
+
+# The names the rig config imported before matcher_defaults(): copies, kept
+# until every importer has switched over.
+UAV_MATCHER: dict[str, Any] = matcher_defaults("ueye_pair")
+ZED_MATCHER: dict[str, Any] = matcher_defaults("zed")
+PANORAMIC_MATCHER: dict[str, Any] = matcher_defaults("panoramic_pair")
+MATCHER_DEFAULTS: dict[str, dict[str, Any]] = {k: matcher_defaults(k) for k in _KIND_MATCHERS}

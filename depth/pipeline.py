@@ -5,6 +5,11 @@ the rectification maps and the matcher are built once); the rig runtime only
 schedules it. Only the rows of the region of interest are rectified and
 matched; full rectified views are made on request (``Result.rectified()``),
 since only a person looking at them needs them.
+
+A blind pair (a view without contrast, or too few matched pixels: see
+:mod:`depth.texture`) is flagged in ``Result.blind`` with the reason; it has
+no disparity, no depth and scans of NaN (REP 117: invalid, not +inf), so a
+covered lens can never read as free space.
 """
 
 from __future__ import annotations
@@ -30,15 +35,15 @@ from .depth import clamp_range, disparity_to_depth
 from .matcher import Matcher, Roi
 from .obstacles import Obstacle, ObstacleParams, find_obstacles
 from .params import (
-    MATCHER_DEFAULTS,
     UAV_KINDS,
-    UAV_MATCHER,
     MatcherParams,
     ScanParams,
     error_message,
+    matcher_defaults,
     uav_roi,
 )
 from .scans import LaserScan, horizontal_scan, vertical_scan
+from .texture import blind_reason, view_contrast
 
 
 @dataclass
@@ -61,6 +66,11 @@ class Result:
     # is ObstacleTracker's), both in the rectified left optical frame
     cloud: np.ndarray | None = field(default=None, repr=False)
     obstacles: list[Obstacle] | None = None
+    # None when the pair carries information; else why not, in one line, e.g.
+    # "left view uniform (contrast 0.4 < 2)" or "valid share 1 % < 5 %"
+    blind: str | None = None
+    # each view's mean local contrast over the matched region (grey levels)
+    contrast: tuple[float, float] | None = None
     raw: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     _rectifier: Rectifier | None = field(default=None, repr=False)
     _cache: dict[str, object] = field(default_factory=dict, repr=False)
@@ -188,7 +198,7 @@ class Pipeline:
             if "image size" not in str(exc):
                 raise
             calibration = lambda size: load_any(calib_path, image_size=size)  # noqa: E731
-        matcher, roi, scan = MatcherParams(**UAV_MATCHER), "uav", ScanParams()
+        matcher, roi, scan = MatcherParams(**matcher_defaults("ueye_pair")), "uav", ScanParams()
         found, enabled = ObstacleParams(), False
         if config_path is not None:
             matcher, roi, scan, found, enabled = _rig_params(Path(config_path), rig)
@@ -211,7 +221,7 @@ class Pipeline:
         t.append(time.perf_counter())
         if self.adaptive is not None:
             self.matcher.set_num_disparities(self.adaptive.current)
-        band = self.matcher.compute_band(l_band, r_band, x, x + rw)
+        band, blind, contrast = match_checked(self.matcher, l_band, r_band, x, x + rw)
         if self.adaptive is not None:
             self.adaptive.update(band)
         t.append(time.perf_counter())
@@ -251,9 +261,39 @@ class Pipeline:
             self.matcher.num_disparities,
             cloud=cloud,
             obstacles=found,
+            blind=blind,
+            contrast=contrast,
             raw=(left, right),
             _rectifier=rectifier,
         )
+
+    def close(self) -> None:
+        """Shut the matcher's strip threads down; a closed pipeline refuses pairs."""
+        self.matcher.close()
+
+    def __enter__(self) -> Pipeline:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def match_checked(
+    matcher: Matcher, left: np.ndarray, right: np.ndarray, x0: int, x1: int
+) -> tuple[np.ndarray, str | None, tuple[float, float]]:
+    """``matcher.compute_band`` with the blindness check: (disparity, the
+    reason the pair is blind or None, each view's mean local contrast over
+    columns ``[x0, x1)``). A blind pair's disparity is all NaN, so nothing
+    downstream (depth, scans, cloud, obstacles) can take it for a surface."""
+    lc = matcher.contrast(left[:, x0:x1])
+    rc = matcher.contrast(right[:, x0:x1])
+    contrast = (view_contrast(lc), view_contrast(rc))
+    band = matcher.compute_band(left, right, x0, x1, contrast=lc)
+    valid = float(np.count_nonzero(band == band)) / max(band.size, 1)  # NaN != NaN
+    blind = blind_reason(*contrast, valid, matcher.params)
+    if blind is not None:
+        band[...] = np.nan
+    return band, blind, contrast
 
 
 def stage_timings(names: tuple[str, ...], marks: list[float]) -> dict[str, float]:
@@ -300,7 +340,10 @@ def _rig_params(
                 )
             ) from None
 
-    defaults = MATCHER_DEFAULTS.get(kind, UAV_MATCHER)
+    try:
+        defaults = matcher_defaults(kind)
+    except ValueError as exc:
+        raise ValueError(f"{where}.kind: {exc}") from None
     matcher = block("matcher", MatcherParams, {**defaults, **(chosen.get("matcher") or {})})
     scan = block("scan", ScanParams, chosen.get("scan") or {})
     found = dict(chosen.get("obstacles") or {})

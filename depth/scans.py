@@ -21,6 +21,11 @@ Ranges follow REP 117: finite inside [range_min, range_max]; -inf when the
 only returns were too close, +inf when they were all too far, NaN when there
 was no valid measurement at all. Bins are ``1/f`` radians wide (one pixel on
 the axis), the widest a pixel gets, so no bin inside the field is left empty.
+
+The message. :class:`LaserScan` is what the pipeline computes with (ranges
+as a numpy array, REP 117 values inside); :class:`LaserScanMessage` is its
+JSON form, ``LaserScan.to_dict()``, as a pydantic model: the one definition
+of the LaserScan message, to use as an API response model and JSON schema.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydantic import BaseModel, Field
 
 from .params import ScanParams
 
@@ -37,6 +43,37 @@ Roi = tuple[int, int, int, int]
 
 def _finite_or_none(values: np.ndarray) -> list[float | None]:
     return [float(v) if math.isfinite(v) else None for v in values.tolist()]
+
+
+class Stamp(BaseModel):
+    """builtin_interfaces/Time."""
+
+    sec: int
+    nanosec: int = Field(ge=0, lt=1_000_000_000)
+
+
+class Header(BaseModel):
+    """std_msgs/Header."""
+
+    stamp: Stamp
+    frame_id: str
+
+
+class LaserScanMessage(BaseModel):
+    """sensor_msgs/LaserScan in JSON. Inside rigsync ranges follow REP 117
+    (-inf too close, +inf nothing in range, NaN invalid); JSON has no
+    non-finite numbers, so each of those is ``null`` here."""
+
+    header: Header
+    angle_min: float = Field(description="radians, first ray (rightmost / lowest)")
+    angle_max: float = Field(description="radians, last ray (leftmost / highest)")
+    angle_increment: float = Field(description="radians between rays")
+    time_increment: float = Field(description="seconds between rays")
+    scan_time: float = Field(description="seconds between scans")
+    range_min: float = Field(description="metres")
+    range_max: float = Field(description="metres")
+    ranges: list[float | None] = Field(description="metres; null: too close, too far or invalid")
+    intensities: list[float | None]
 
 
 @dataclass
@@ -65,7 +102,9 @@ class LaserScan:
         return float(self.ranges[i]) if 0 <= i < len(self.ranges) else math.nan
 
     def to_dict(self) -> dict[str, object]:
-        """JSON-ready, non-finite ranges as null."""
+        """JSON-ready, non-finite ranges as null: the fields of
+        :class:`LaserScanMessage` (built directly, without validation, since
+        this runs for every scan served)."""
         sec, nsec = divmod(self.stamp_ns, 1_000_000_000)
         return {
             "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": self.frame_id},
@@ -79,6 +118,10 @@ class LaserScan:
             "ranges": _finite_or_none(self.ranges),
             "intensities": _finite_or_none(self.intensities),
         }
+
+    def to_message(self) -> LaserScanMessage:
+        """The validated message."""
+        return LaserScanMessage.model_validate(self.to_dict())
 
 
 def reduce_band(ranges: np.ndarray, params: ScanParams) -> np.ndarray:
@@ -161,6 +204,43 @@ def _band(center: int, count: int, limit: int) -> slice:
     return slice(start, min(start + count, limit))
 
 
+def _scan(
+    depth: np.ndarray,
+    f: float,
+    c: float,
+    roi: Roi | None,
+    lines: int,
+    fov_deg: float,
+    params: ScanParams,
+    stamp_ns: int,
+    frame_id: str,
+) -> LaserScan:
+    """The one scan: ``lines`` rows around the ROI's middle row, one range per
+    bin of columns, angle ``atan((c - u) / f)`` (positive towards small u).
+    The vertical scan is this on the transposed image."""
+    h, w = depth.shape
+    x, y, rw, rh = roi if roi is not None else (0, 0, w, h)
+    rows = _band(y + rh // 2, lines, h)
+    cols = np.arange(x, x + rw)
+    tan = (cols - c) / f
+    band = depth[rows, x : x + rw] * np.sqrt(1.0 + tan * tan).astype(np.float32)[None, :]
+    a_min, a_max, ranges = _bin_scan(
+        np.arctan(-tan), band, math.radians(fov_deg) / 2, 1.0 / f, params
+    )
+    return LaserScan(
+        stamp_ns,
+        frame_id,
+        a_min,
+        a_max,
+        1.0 / f,
+        0.0,
+        params.scan_time_s,
+        params.range_min,
+        params.range_max,
+        ranges,
+    )
+
+
 def horizontal_scan(
     depth: np.ndarray,
     fx: float,
@@ -172,26 +252,8 @@ def horizontal_scan(
 ) -> LaserScan:
     """The horizontal scan of a depth image (metres, NaN = no data, *not*
     clamped to the range limits: the scan classifies what lies outside)."""
-    h, w = depth.shape
-    x, y, rw, rh = roi if roi is not None else (0, 0, w, h)
-    rows = _band(y + rh // 2, params.num_lines_h, h)
-    cols = np.arange(x, x + rw)
-    tan = (cols - cx) / fx
-    band = depth[rows, x : x + rw] * np.sqrt(1.0 + tan * tan).astype(np.float32)[None, :]
-    a_min, a_max, ranges = _bin_scan(
-        np.arctan(-tan), band, math.radians(params.hor_angle_deg) / 2, 1.0 / fx, params
-    )
-    return LaserScan(
-        stamp_ns,
-        frame_id,
-        a_min,
-        a_max,
-        1.0 / fx,
-        0.0,
-        params.scan_time_s,
-        params.range_min,
-        params.range_max,
-        ranges,
+    return _scan(
+        depth, fx, cx, roi, params.num_lines_h, params.hor_angle_deg, params, stamp_ns, frame_id
     )
 
 
@@ -204,25 +266,9 @@ def vertical_scan(
     stamp_ns: int,
     frame_id: str,
 ) -> LaserScan:
-    """The vertical scan: columns around the ROI's middle column, positive up."""
-    h, w = depth.shape
-    x, y, rw, rh = roi if roi is not None else (0, 0, w, h)
-    cols = _band(x + rw // 2, params.num_lines_v, w)
-    rows = np.arange(y, y + rh)
-    tan = (rows - cy) / fy
-    band = depth[y : y + rh, cols].T * np.sqrt(1.0 + tan * tan).astype(np.float32)[None, :]
-    a_min, a_max, ranges = _bin_scan(
-        np.arctan(-tan), band, math.radians(params.ver_angle_deg) / 2, 1.0 / fy, params
-    )
-    return LaserScan(
-        stamp_ns,
-        frame_id,
-        a_min,
-        a_max,
-        1.0 / fy,
-        0.0,
-        params.scan_time_s,
-        params.range_min,
-        params.range_max,
-        ranges,
+    """The vertical scan: columns around the ROI's middle column, positive up
+    (the horizontal scan of the transposed image, whose small u is up)."""
+    t_roi = None if roi is None else (roi[1], roi[0], roi[3], roi[2])
+    return _scan(
+        depth.T, fy, cy, t_roi, params.num_lines_v, params.ver_angle_deg, params, stamp_ns, frame_id
     )

@@ -233,9 +233,12 @@ def test_too_close_reverses() -> None:
     assert hint["action"] == "reverse_and_turn" and hint["nearest_m"] == 0.0
     assert hint["turn"] == "right"
     # NaN is not a return, and a stop distance below the nearest does not trigger
-    r = np.full(85, np.nan)
+    r = np.full(85, 8.0)
     r[0] = 0.6
     assert avoidance_hint(scan(r))["action"] == "stop"
+    assert avoidance_hint(scan(r), stop_distance_m=0.7)["action"] == "reverse_and_turn"
+    r[1:] = np.nan  # the rest unknown: not blocked, not free
+    assert avoidance_hint(scan(r))["action"] == "unknown"
     assert avoidance_hint(scan(r), stop_distance_m=0.7)["action"] == "reverse_and_turn"
 
 
