@@ -9,11 +9,12 @@ rig runtime talks to the :class:`Camera` and :class:`Trigger` protocols only.
 from __future__ import annotations
 
 import contextlib
+import logging
 import queue
 import threading
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Protocol, Self, runtime_checkable
 
 import numpy as np
@@ -44,6 +45,80 @@ class DeviceDisconnected(DeviceError):
 
 class DeviceConfigError(DeviceError):
     """The device refused a setting, or the setting is out of its range."""
+
+
+class NoDriverError(DeviceError, LookupError):
+    """No driver is registered for the kind (or port scheme) a config names.
+
+    Not :class:`DeviceNotFound`: no device was even looked for, so plugging
+    something in will not help; the config or the installation is wrong.
+    ``kind`` is what was asked for, ``available`` what is registered.
+    """
+
+    def __init__(self, device: str, message: str, *, kind: str, available: list[str]) -> None:
+        self.kind = kind
+        self.available = list(available)
+        super().__init__(device, message)
+
+
+class DeviceStateError(RuntimeError):
+    """A call the device's state does not allow (``read()`` before ``start()``,
+    ``start()`` before ``open()`` or after ``close()``).
+
+    A bug in the caller, not a device problem: it is deliberately not a
+    :class:`DeviceError`, so the rig runtime does not close and retry the
+    device over it. ``state`` is the state the device was in, ``needed`` the
+    one the call requires.
+    """
+
+    def __init__(self, device: str, call: str, state: str, needed: str) -> None:
+        self.device = device
+        self.call = call
+        self.state = state
+        self.needed = needed
+        super().__init__(f"{device}: {call}() needs the device {needed}, but it is {state}")
+
+
+log = logging.getLogger(__name__)
+
+
+class CounterGroup:
+    """Mixin for a dataclass of counters that several threads update.
+
+    ``x.n += 1`` is a read, an add and a write; a thread switch between them
+    loses the other thread's update. :meth:`add` and :meth:`set` do it under
+    one lock per group; reading a single field needs no lock, and
+    :meth:`as_dict` gives a consistent copy of all of them.
+    """
+
+    def __post_init__(self) -> None:
+        self._counter_lock = threading.Lock()
+
+    def add(self, name: str, n: int = 1) -> None:
+        with self._counter_lock:
+            setattr(self, name, getattr(self, name) + n)
+
+    def set(self, **values: object) -> None:
+        with self._counter_lock:
+            for name, value in values.items():
+                setattr(self, name, value)
+
+    def as_dict(self) -> dict[str, Any]:
+        with self._counter_lock:
+            return {f.name: getattr(self, f.name) for f in fields(self)}  # type: ignore[arg-type]
+
+
+def join_thread(thread: threading.Thread, timeout: float, owner: str) -> bool:
+    """Join ``thread`` for up to ``timeout`` seconds; True if it ended.
+
+    A thread still alive after the timeout is logged by name (a blocked
+    driver call, a callback that never returns), so that a stop that
+    "worked" cannot hide one."""
+    thread.join(timeout=max(0.0, timeout))
+    if thread.is_alive():
+        log.warning("%s: thread %s did not end within %.1fs", owner, thread.name, timeout)
+        return False
+    return True
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,7 +169,8 @@ class CameraInfo:
 
 @dataclass(slots=True)
 class FrameStats:
-    """Counters every camera keeps; the base class updates them."""
+    """Counters every camera keeps; the base class updates them, under the
+    camera's stats lock, since ``read()`` may be called from several threads."""
 
     frames: int = 0
     timeouts: int = 0
@@ -136,8 +212,13 @@ class Trigger(Protocol):
 class CameraBase(ABC):
     """Shared camera behaviour; subclasses implement the ``_``-prefixed hooks.
 
-    State moves closed -> open -> streaming and back; calling ``read`` on a
-    camera that is not streaming is a usage error, not a device error.
+    State moves closed -> open -> streaming and back. ``open``, ``close``,
+    ``start`` and ``stop`` are idempotent (asking for the state the camera is
+    in does nothing); a call that needs a state the camera is not in raises
+    :class:`DeviceStateError`: ``start`` before ``open`` or after ``close``,
+    ``read`` on a camera that is not streaming. That is a usage error, not a
+    device error. ``close`` always ends closed, even when stopping the stream
+    fails, so a failed device can be reopened.
     """
 
     driver = "base"
@@ -148,6 +229,8 @@ class CameraBase(ABC):
         self._is_open = False
         self._streaming = False
         self._lock = threading.Lock()
+        self._stats_lock = threading.Lock()
+        self._stuck: list[threading.Thread] = []
 
     # -- lifecycle ---------------------------------------------------------
     def open(self) -> None:
@@ -161,16 +244,18 @@ class CameraBase(ABC):
         with self._lock:
             if not self._is_open:
                 return
-            if self._streaming:
-                self._stop()
-                self._streaming = False
-            self._close()
-            self._is_open = False
+            try:
+                if self._streaming:
+                    self._streaming = False
+                    self._stop()
+            finally:
+                self._is_open = False
+                self._close()
 
     def start(self) -> None:
         with self._lock:
             if not self._is_open:
-                raise RuntimeError(f"{self.name}: start() before open()")
+                raise DeviceStateError(self.name, "start", self.state, "open")
             if not self._streaming:
                 self._start()
                 self._streaming = True
@@ -178,8 +263,8 @@ class CameraBase(ABC):
     def stop(self) -> None:
         with self._lock:
             if self._streaming:
-                self._stop()
                 self._streaming = False
+                self._stop()
 
     @property
     def is_open(self) -> bool:
@@ -189,21 +274,46 @@ class CameraBase(ABC):
     def streaming(self) -> bool:
         return self._streaming
 
+    @property
+    def stuck_threads(self) -> list[str]:
+        """Names of the driver's threads that did not end when the camera
+        stopped, and are still running."""
+        self._stuck = [t for t in self._stuck if t.is_alive()]
+        return [t.name for t in self._stuck]
+
+    @property
+    def state(self) -> str:
+        """``closed``, ``open`` or ``streaming``."""
+        if self._streaming:
+            return "streaming"
+        return "open" if self._is_open else "closed"
+
     def read(self, timeout: float) -> Frame:
         """The next frame, or :class:`DeviceTimeout` after ``timeout`` seconds."""
         if not self._streaming:
-            raise RuntimeError(f"{self.name}: read() while not streaming")
+            raise DeviceStateError(self.name, "read", self.state, "streaming")
         try:
             frame = self._read(timeout)
         except DeviceTimeout:
-            self.stats.timeouts += 1
+            with self._stats_lock:
+                self.stats.timeouts += 1
             raise
         except DeviceError:
-            self.stats.errors += 1
+            with self._stats_lock:
+                self.stats.errors += 1
             raise
-        self.stats.frames += 1
-        self.stats.last_host_ts_ns = frame.host_ts_ns
+        with self._stats_lock:
+            self.stats.frames += 1
+            self.stats.last_host_ts_ns = frame.host_ts_ns
         return frame
+
+    def _join(self, thread: threading.Thread, timeout: float) -> bool:
+        """Join one of the driver's own threads; one that does not end is
+        logged and listed in :attr:`stuck_threads` while it lives."""
+        if join_thread(thread, timeout, self.name):
+            return True
+        self._stuck.append(thread)
+        return False
 
     def __enter__(self) -> Self:
         self.open()

@@ -3,7 +3,9 @@
 The rig runtime asks for a camera by driver name and for a trigger by port;
 the registry maps the name (or the port's URL scheme) to a factory, so nothing
 above ``drivers`` imports a device module by name. Device families register
-themselves here as they are added.
+themselves here as they are added. A kind nobody registered raises
+:class:`~.base.NoDriverError` (a ``LookupError``), not ``DeviceNotFound``:
+no device was looked for.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from .base import Camera, DeviceNotFound, Trigger
+from .base import Camera, NoDriverError, Trigger
 
 CameraFactory = Callable[..., Camera]
 TriggerFactory = Callable[..., Trigger]
@@ -34,13 +36,22 @@ def camera_drivers() -> list[str]:
     return sorted(_cameras)
 
 
+def trigger_schemes() -> list[str]:
+    return sorted(_triggers)
+
+
 def open_camera(driver: str, name: str, **settings: Any) -> Camera:
     """A camera object (not yet opened) of ``driver``."""
     try:
         factory = _cameras[driver]
     except KeyError:
-        known = ", ".join(camera_drivers()) or "none"
-        raise DeviceNotFound(name, f"no camera driver {driver!r} (available: {known})") from None
+        known = camera_drivers()
+        raise NoDriverError(
+            name,
+            f"no camera driver {driver!r} (available: {', '.join(known) or 'none'})",
+            kind=driver,
+            available=known,
+        ) from None
     return factory(name, **settings)
 
 
@@ -50,9 +61,12 @@ def open_trigger(port: str, *, rate_hz: float, width_us: float) -> Trigger:
     try:
         factory = _triggers[scheme]
     except KeyError:
-        known = ", ".join(sorted(_triggers)) or "none"
-        raise DeviceNotFound(
-            port, f"no trigger driver for {scheme!r} ports (available: {known})"
+        known = trigger_schemes()
+        raise NoDriverError(
+            port,
+            f"no trigger driver for {scheme!r} ports (available: {', '.join(known) or 'none'})",
+            kind=scheme,
+            available=known,
         ) from None
     return factory(port, rate_hz=rate_hz, width_us=width_us)
 

@@ -7,10 +7,16 @@ any older half that is still waiting can no longer be paired (the other
 camera missed that trigger) and is dropped and counted on the side that is
 missing. A frame for a trigger older than the last emitted pair is late.
 Pairs therefore come out in trigger order, each trigger at most once.
+
+The rig runtime feeds a :class:`Pairer` from one thread, but its stats are
+read from others (``GET /rigs/{rig}``): every update and :meth:`PairStats.as_dict`
+hold the stats' lock, so a reader never sees a pair counted without its skew,
+and a second feeding thread could not lose a count.
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,6 +61,9 @@ class PairStats:
     skew_sum_ms: float = 0.0
     skew_max_ms: float = 0.0
 
+    def __post_init__(self) -> None:
+        self.lock = threading.Lock()  # held by every update and by as_dict
+
     def add_skew(self, skew_ms: float) -> None:
         a = abs(skew_ms)
         self.skew_counts[int(np.searchsorted(SKEW_BUCKETS_MS, a))] += 1
@@ -62,6 +71,10 @@ class PairStats:
         self.skew_max_ms = max(self.skew_max_ms, a)
 
     def as_dict(self) -> dict[str, object]:
+        with self.lock:
+            return self._as_dict()
+
+    def _as_dict(self) -> dict[str, object]:
         buckets = {
             f"le_{b:g}ms": n for b, n in zip(SKEW_BUCKETS_MS, self.skew_counts, strict=False)
         }
@@ -94,10 +107,11 @@ class Pairer:
         self._last_emitted: int | None = None
 
     def unassigned(self, side: str) -> None:
-        if side == "left":
-            self.stats.unassigned_left += 1
-        else:
-            self.stats.unassigned_right += 1
+        with self.stats.lock:
+            if side == "left":
+                self.stats.unassigned_left += 1
+            else:
+                self.stats.unassigned_right += 1
 
     def add(
         self,
@@ -108,6 +122,12 @@ class Pairer:
         residual_ns: int = 0,
     ) -> StereoPair | None:
         """Offer one frame; returns the pair it completes, if any."""
+        with self.stats.lock:
+            return self._add(side, frame, seq, pulse, residual_ns)
+
+    def _add(
+        self, side: str, frame: Frame, seq: int, pulse: TriggerPulse | None, residual_ns: int
+    ) -> StereoPair | None:
         if self._last_emitted is not None and seq <= self._last_emitted:
             self.stats.late += 1
             return None

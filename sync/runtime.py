@@ -10,6 +10,23 @@ in trigger order all the same. Queues between them are bounded; when one is full
 oldest item is dropped and counted. A device that fails is closed and reopened
 every ``retry_s`` while the rig reports ``degraded``; nothing a device does
 stops the rig or the service around it.
+
+Failure: no loop dies of an exception. Whatever a loop did not expect (a bug
+in a driver, in ``compute`` or in ``publish``) is logged with the rig and the
+stage, counted per stage and kept as the last error (:class:`ThreadErrors`,
+``snapshot()["errors"]``), and the loop carries on, backing off while the same
+error repeats. An exception from a device call is also treated as that
+device failing (closed, reopened, ``degraded`` with the error). Pairs that
+keep failing (``PROCESS_FAIL_PAIRS`` in a row, or two or more for
+``PROCESS_FAIL_S``) make the rig ``degraded`` with the error as
+:attr:`RigRuntime.reason`, until a pair succeeds again. ``stop()`` returns
+(and logs) every thread that did not end in time, its own and its devices'.
+
+Counters: ``RuntimeCounters`` is a :class:`CounterGroup` (one lock; capture
+threads of both sides and all workers write it). The pairer's stats are
+written by the pairing thread only and read under their lock. Each
+:class:`DeviceHealth` is written only by the thread of its device (and by
+``stop()`` once that thread has ended).
 """
 
 from __future__ import annotations
@@ -20,12 +37,13 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from typing import Generic, TypeVar
 
 from rigsync.drivers.base import (
     Camera,
+    CounterGroup,
     DeviceError,
     DeviceTimeout,
     Frame,
@@ -33,6 +51,7 @@ from rigsync.drivers.base import (
     put_dropping_oldest,
 )
 
+from .errors import ThreadErrors
 from .pairing import Pairer, StereoPair
 from .triggers import TriggerBook
 
@@ -40,6 +59,13 @@ log = logging.getLogger(__name__)
 
 
 R = TypeVar("R")
+
+
+@dataclass(frozen=True, slots=True)
+class _Failed:
+    """The result of a pair whose compute raised: nothing to publish."""
+
+    error: str
 
 
 class RigState(StrEnum):
@@ -51,6 +77,8 @@ class RigState(StrEnum):
 
 @dataclass
 class DeviceHealth:
+    """One device as the runtime sees it; written only by that device's thread."""
+
     name: str
     state: str = "closed"  # closed | ok | reconnecting
     last_error: str | None = None
@@ -60,20 +88,43 @@ class DeviceHealth:
 
 
 @dataclass
-class RuntimeCounters:
+class RuntimeCounters(CounterGroup):
+    """Written from several threads: always through ``add`` / ``set``."""
+
     queue_drops: int = 0  # frames dropped because the pairing thread fell behind
     pipeline_drops: int = 0  # pairs dropped because processing fell behind
     processed: int = 0
-    process_errors: int = 0
+    process_errors: int = 0  # pairs whose compute raised
+    publish_errors: int = 0  # results whose publish raised
     gain_updates: int = 0
     last_gain_left: float | None = None
     last_gain_right: float | None = None
+
+
+@dataclass
+class _Run:
+    """What one ``start()`` .. ``stop()`` owns. A thread that outlives its
+    ``stop()`` keeps its own run, so it can neither resume with the next
+    ``start()`` nor take that run's frames, pairs or publishing slots."""
+
+    frames: queue.Queue[tuple[str, Frame]]
+    pairs: queue.Queue[StereoPair]
+    stop: threading.Event = field(default_factory=threading.Event)
+    threads: list[threading.Thread] = field(default_factory=list)
+    dispatch_lock: threading.Lock = field(default_factory=threading.Lock)
+    publish_lock: threading.Lock = field(default_factory=threading.Lock)
+    dispatched: int = 0
+    published: int = 0
+    done: dict[int, tuple[StereoPair, object]] = field(default_factory=dict)
 
 
 class RigRuntime(Generic[R]):
     """Runs one stereo rig: triggers, pairs, mirrors gain, hands pairs on."""
 
     STALL_S = 2.0  # no pair for this long while running -> degraded
+    STARTUP_S = 10.0  # no first pair for this long -> degraded
+    PROCESS_FAIL_PAIRS = 5  # this many failed pairs in a row -> degraded
+    PROCESS_FAIL_S = 1.0  # or failed pairs in a row (two or more) for this long
 
     def __init__(
         self,
@@ -90,6 +141,7 @@ class RigRuntime(Generic[R]):
         retry_s: float = 0.5,
         nominal_latency_ms: dict[str, float] | None = None,
         queue_size: int = 16,
+        join_timeout_s: float = 5.0,
     ) -> None:
         self.name = name
         self.cameras = {"left": left, "right": right}
@@ -100,6 +152,8 @@ class RigRuntime(Generic[R]):
         self.gain_mirroring = gain_mirroring
         self.read_timeout_s = read_timeout_s
         self.retry_s = retry_s
+        self.queue_size = queue_size
+        self.join_timeout_s = join_timeout_s
         self.book = TriggerBook(trigger.rate_hz)
         self.pairer = Pairer()
         nominal = nominal_latency_ms or {}
@@ -110,61 +164,103 @@ class RigRuntime(Generic[R]):
         self.health = {side: DeviceHealth(cam.name) for side, cam in self.cameras.items()}
         self.health["trigger"] = DeviceHealth(trigger.name)
         self.counters = RuntimeCounters()
+        self.errors = ThreadErrors(name)
         self.started_at: float | None = None
         self.last_pair_at: float | None = None
-        self._frames: queue.Queue[tuple[str, Frame]] = queue.Queue(maxsize=queue_size)
-        # two pairs per worker absorb a hiccup (a GC pause, a slow frame) without a drop
-        self._pairs: queue.Queue[StereoPair] = queue.Queue(maxsize=2 * max(1, workers))
-        self._dispatch_lock = threading.Lock()
-        self._publish_lock = threading.Lock()
-        self._dispatched = 0
-        self._published = 0
-        self._done: dict[int, tuple[StereoPair, R | None]] = {}
         self._running = threading.Event()
-        self._stopping = threading.Event()
-        self._threads: list[threading.Thread] = []
+        self._run: _Run | None = None
+        self._stuck: list[threading.Thread] = []
         self._lock = threading.Lock()
+        # failed pairs in a row, in publishing order (written under the run's publish lock)
+        self._failing_pairs = 0
+        self._failing_since: float | None = None
+        self._failing_error: str | None = None
+        self._gain_retry_at = 0.0
 
     # -- lifecycle ---------------------------------------------------------------
     def start(self) -> None:
         if self._running.is_set():
             return
+        run = _Run(
+            frames=queue.Queue(maxsize=self.queue_size),
+            # two pairs per worker absorb a hiccup (a GC pause, a slow frame) without a drop
+            pairs=queue.Queue(maxsize=2 * max(1, self.workers)),
+        )
+        self._run = run
+        self._failing_pairs, self._failing_since, self._failing_error = 0, None, None
         self._running.set()
-        self._stopping.clear()
         self.started_at = time.monotonic()
-        targets: list[tuple[str, Callable[[], None]]] = [
-            *((f"{self.name}-process-{i}", self._process_loop) for i in range(self.workers)),
-            (f"{self.name}-pair", self._pair_loop),
-            (f"{self.name}-cap-left", lambda: self._capture_loop("left")),
-            (f"{self.name}-cap-right", lambda: self._capture_loop("right")),
+        targets: list[tuple[str, str, Callable[[_Run], None]]] = [
+            *(
+                (f"{self.name}-process-{i}", "process", self._process_step)
+                for i in range(self.workers)
+            ),
+            (f"{self.name}-pair", "pair", self._pair_step),
+            (f"{self.name}-cap-left", "capture-left", lambda r: self._capture_step(r, "left")),
+            (f"{self.name}-cap-right", "capture-right", lambda r: self._capture_step(r, "right")),
         ]
-        for thread_name, target in targets:
-            t = threading.Thread(target=target, name=thread_name, daemon=True)
-            t.start()
-            self._threads.append(t)
+        for thread_name, stage, step in targets:
+            self._spawn(run, thread_name, stage, step)
         # the trigger starts once the cameras listen, so no first pulse is wasted
         self._wait_cameras_open(timeout=5.0)
-        t = threading.Thread(target=self._trigger_loop, name=f"{self.name}-trigger", daemon=True)
-        t.start()
-        self._threads.append(t)
+        self._spawn(run, f"{self.name}-trigger", "trigger", self._trigger_step)
         log.info("rig %s: started", self.name)
 
-    def stop(self) -> None:
-        if not self._running.is_set():
-            return
+    def _spawn(self, run: _Run, thread_name: str, stage: str, step: Callable[[_Run], None]) -> None:
+        t = threading.Thread(
+            target=self._loop, args=(run, stage, step), name=thread_name, daemon=True
+        )
+        t.start()
+        run.threads.append(t)
+
+    def stop(self, join_timeout_s: float | None = None) -> list[str]:
+        """Stop the threads, close the devices; returns the names of the
+        threads (the runtime's and its devices') that did not end within
+        ``join_timeout_s`` (default: the constructor's), each also logged."""
+        run = self._run
+        if not self._running.is_set() or run is None:
+            return self.stuck_threads
+        timeout = self.join_timeout_s if join_timeout_s is None else join_timeout_s
         self._running.clear()
-        self._stopping.set()
-        for t in self._threads:
-            t.join(timeout=3.0)
-        self._threads.clear()
+        run.stop.set()
+        deadline = time.monotonic() + timeout
+        for t in run.threads:
+            t.join(timeout=max(0.0, deadline - time.monotonic()))
+        alive = [t for t in run.threads if t.is_alive()]
+        for t in alive:
+            log.warning("rig %s: thread %s did not end within %.1fs", self.name, t.name, timeout)
+        self._stuck += alive
         for dev in (self.trigger, *self.cameras.values()):
             try:
                 dev.close()
-            except DeviceError as exc:
-                log.warning("rig %s: closing %s: %s", self.name, dev.name, exc)
+            except Exception as exc:  # one device's close must not keep the others open
+                if isinstance(exc, DeviceError):
+                    log.warning("rig %s: closing %s: %s", self.name, dev.name, exc)
+                else:
+                    self.errors.record("stop", exc)
         for h in self.health.values():
             h.state = "closed"
-        log.info("rig %s: stopped", self.name)
+        stuck = self.stuck_threads
+        log.info("rig %s: stopped%s", self.name, f" ({len(stuck)} threads left)" if stuck else "")
+        return stuck
+
+    @property
+    def stuck_threads(self) -> list[str]:
+        """Threads that did not end when the rig (or one of its devices) was
+        stopped and are still alive: the runtime's, then the devices'."""
+        self._stuck = [t for t in self._stuck if t.is_alive()]
+        names = [t.name for t in self._stuck]
+        for dev in (self.trigger, *self.cameras.values()):
+            dev_stuck = getattr(dev, "stuck_threads", None)
+            if isinstance(dev_stuck, list):
+                names += [n for n in dev_stuck if isinstance(n, str)]
+        return names
+
+    @property
+    def threads(self) -> list[str]:
+        """Names of the current run's threads that are alive."""
+        run = self._run
+        return [t.name for t in run.threads if t.is_alive()] if run is not None else []
 
     def _wait_cameras_open(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -173,28 +269,91 @@ class RigRuntime(Generic[R]):
                 return
             time.sleep(0.01)
 
+    def _loop(self, run: _Run, stage: str, step: Callable[[_Run], None]) -> None:
+        """Run ``step`` until stopped; nothing it raises ends the thread."""
+        while not run.stop.is_set():
+            try:
+                step(run)
+            except Exception as exc:
+                delay = self.errors.record(stage, exc)
+                if delay > 0.0:
+                    run.stop.wait(delay)
+            else:
+                self.errors.ok(stage)
+
     # -- state ---------------------------------------------------------------------
     @property
     def state(self) -> RigState:
+        return self._assess()[0]
+
+    @property
+    def reason(self) -> str | None:
+        """Why the rig is not running (degraded or starting); None while it
+        runs and once it is stopped."""
+        return self._assess()[1]
+
+    def _assess(self) -> tuple[RigState, str | None]:
         if not self._running.is_set():
-            return RigState.STOPPED
-        if any(h.state != "ok" for h in self.health.values()):
-            return RigState.DEGRADED if self.last_pair_at is not None else RigState.STARTING
+            return RigState.STOPPED, None
         now = time.monotonic()
+        assert self.started_at is not None
+        since_start = now - self.started_at
+        bad = [(key, h) for key, h in self.health.items() if h.state != "ok"]
+        if bad:
+            reason = "; ".join(
+                f"{key} {h.name}: {h.last_error}"
+                if h.state == "reconnecting"
+                else f"{key} {h.name}: not open yet"
+                for key, h in bad
+            )
+            if self.last_pair_at is None and since_start < self.STARTUP_S:
+                return RigState.STARTING, reason
+            return RigState.DEGRADED, reason
+        failing = self._processing_failure(now)
+        if failing is not None:
+            return RigState.DEGRADED, failing
         if self.last_pair_at is None:
-            assert self.started_at is not None
-            return RigState.STARTING if now - self.started_at < 10.0 else RigState.DEGRADED
-        if now - self.last_pair_at > self.STALL_S:
-            return RigState.DEGRADED
-        return RigState.RUNNING
+            if since_start < self.STARTUP_S:
+                return RigState.STARTING, "waiting for the first stereo pair"
+            return RigState.DEGRADED, self._with_last_error(
+                f"no stereo pair in {since_start:.1f}s since start", since_start
+            )
+        idle = now - self.last_pair_at
+        if idle > self.STALL_S:
+            return RigState.DEGRADED, self._with_last_error(
+                f"no stereo pair for {idle:.1f}s", idle + self.STALL_S
+            )
+        return RigState.RUNNING, None
+
+    def _processing_failure(self, now: float) -> str | None:
+        n, since, error = self._failing_pairs, self._failing_since, self._failing_error
+        if n == 0 or since is None:
+            return None
+        if n >= self.PROCESS_FAIL_PAIRS or (n >= 2 and now - since >= self.PROCESS_FAIL_S):
+            return f"processing failed for the last {n} pairs ({now - since:.1f}s): {error}"
+        return None
+
+    def _with_last_error(self, reason: str, within_s: float) -> str:
+        last = self.errors.last
+        if last is not None and time.monotonic() - last.at_monotonic <= within_s:
+            return f"{reason}; last error in {last.stage}: {last.type}: {last.error}"
+        return reason
 
     def snapshot(self) -> dict[str, object]:
         """Health and counters, as ``GET /rigs/{rig}`` shows them."""
+        state, reason = self._assess()
+        last_pair = self.last_pair_at
         return {
-            "state": self.state.value,
+            "state": state.value,
+            "reason": reason,
             "devices": {k: asdict(v) for k, v in self.health.items()},
             "pairing": self.pairer.stats.as_dict(),
-            "runtime": asdict(self.counters),
+            "runtime": self.counters.as_dict(),
+            "errors": self.errors.as_dict(),
+            "threads": {"alive": self.threads, "not_ended": self.stuck_threads},
+            "last_pair_age_s": (
+                round(time.monotonic() - last_pair, 3) if last_pair is not None else None
+            ),
             "triggers": {"pulses": self.book.pulses_seen, "last_seq": self.book.last_seq},
             "camera_latency_ms": {
                 side: (t.latency.latency_ns / 1e6 if t.latency.latency_ns is not None else None)
@@ -204,7 +363,7 @@ class RigRuntime(Generic[R]):
         }
 
     # -- device handling -----------------------------------------------------------
-    def _ensure(self, key: str, device: Camera | Trigger) -> bool:
+    def _ensure(self, run: _Run, key: str, device: Camera | Trigger) -> bool:
         """Open and start ``device`` if it is not; False (and degraded) on failure."""
         health = self.health[key]
         if health.state == "ok":
@@ -212,8 +371,8 @@ class RigRuntime(Generic[R]):
         try:
             device.open()
             device.start()
-        except DeviceError as exc:
-            self._failed(key, device, exc)
+        except Exception as exc:
+            self._failed(run, key, device, exc)
             return False
         if health.state == "reconnecting":
             health.reconnects += 1
@@ -224,108 +383,147 @@ class RigRuntime(Generic[R]):
         health.state = "ok"
         return True
 
-    def _failed(self, key: str, device: Camera | Trigger, exc: DeviceError) -> None:
+    def _failed(self, run: _Run, key: str, device: Camera | Trigger, exc: Exception) -> None:
+        """A device call failed: close the device, retry in ``retry_s``. An
+        exception that is not a :class:`DeviceError` (a driver bug) is also
+        logged with its traceback and counted as an error of the stage."""
         health = self.health[key]
-        if health.state != "reconnecting":
-            log.warning(
-                "rig %s: %s failed: %s; retrying every %.1fs",
-                self.name,
-                device.name,
-                exc,
-                self.retry_s,
-            )
+        if isinstance(exc, DeviceError):
+            message = str(exc)
+            if health.state != "reconnecting":
+                log.warning(
+                    "rig %s: %s failed: %s; retrying every %.1fs",
+                    self.name,
+                    device.name,
+                    exc,
+                    self.retry_s,
+                )
+        else:
+            message = f"{device.name}: {type(exc).__name__}: {exc}"
+            self.errors.record("trigger" if key == "trigger" else f"capture-{key}", exc)
         health.state = "reconnecting"
-        health.last_error = str(exc)
+        health.last_error = message
         health.errors += 1
-        with contextlib.suppress(DeviceError):
+        with contextlib.suppress(Exception):
             device.close()
-        self._stopping.wait(self.retry_s)
+        run.stop.wait(self.retry_s)
 
-    def _capture_loop(self, side: str) -> None:
+    def _capture_step(self, run: _Run, side: str) -> None:
         camera = self.cameras[side]
-        while self._running.is_set():
-            if not self._ensure(side, camera):
-                continue
-            try:
-                frame = camera.read(self.read_timeout_s)
-            except DeviceTimeout:
-                self.health[side].timeouts += 1
-                continue
-            except DeviceError as exc:
-                self._failed(side, camera, exc)
-                continue
-            if put_dropping_oldest(self._frames, (side, frame)):
-                self.counters.queue_drops += 1
+        if not self._ensure(run, side, camera):
+            return
+        try:
+            frame = camera.read(self.read_timeout_s)
+        except DeviceTimeout:
+            self.health[side].timeouts += 1
+            return
+        except Exception as exc:
+            self._failed(run, side, camera, exc)
+            return
+        if put_dropping_oldest(run.frames, (side, frame)):
+            self.counters.add("queue_drops")
 
-    def _trigger_loop(self) -> None:
-        while self._running.is_set():
-            if not self._ensure("trigger", self.trigger):
-                continue
-            try:
-                pulse = self.trigger.read_pulse(self.read_timeout_s)
-            except DeviceTimeout:
-                self.health["trigger"].timeouts += 1
-                continue
-            except DeviceError as exc:
-                self._failed("trigger", self.trigger, exc)
-                continue
-            self.book.add(pulse)
+    def _trigger_step(self, run: _Run) -> None:
+        if not self._ensure(run, "trigger", self.trigger):
+            return
+        try:
+            pulse = self.trigger.read_pulse(self.read_timeout_s)
+        except DeviceTimeout:
+            self.health["trigger"].timeouts += 1
+            return
+        except Exception as exc:
+            self._failed(run, "trigger", self.trigger, exc)
+            return
+        self.book.add(pulse)
 
     # -- pairing and processing ------------------------------------------------------
-    def _pair_loop(self) -> None:
-        while self._running.is_set():
-            try:
-                side, frame = self._frames.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            assignment = self.book.assign(frame, self.timing[side])
-            if assignment is None:
-                self.pairer.unassigned(side)
-                continue
-            pair = self.pairer.add(
-                side, frame, assignment.seq, assignment.pulse, assignment.residual_ns
-            )
-            if pair is None:
-                continue
-            self.last_pair_at = time.monotonic()
-            self._mirror_gain(pair)
-            if put_dropping_oldest(self._pairs, pair):
-                self.counters.pipeline_drops += 1
+    def _pair_step(self, run: _Run) -> None:
+        try:
+            side, frame = run.frames.get(timeout=0.2)
+        except queue.Empty:
+            return
+        assignment = self.book.assign(frame, self.timing[side])
+        if assignment is None:
+            self.pairer.unassigned(side)
+            return
+        pair = self.pairer.add(
+            side, frame, assignment.seq, assignment.pulse, assignment.residual_ns
+        )
+        if pair is None:
+            return
+        self.last_pair_at = time.monotonic()
+        self._mirror_gain(pair)
+        if put_dropping_oldest(run.pairs, pair):
+            self.counters.add("pipeline_drops")
 
     def _mirror_gain(self, pair: StereoPair) -> None:
-        """The left camera runs auto gain; the right one is set to the left's."""
-        c = self.counters
-        c.last_gain_left, c.last_gain_right = pair.left.gain, pair.right.gain
+        """The left camera runs auto gain; the right one is set to the left's.
+        A failure is counted (stage ``gain``) and never costs the pair; while
+        it repeats, mirroring is retried after the error log's backoff."""
+        self.counters.set(last_gain_left=pair.left.gain, last_gain_right=pair.right.gain)
         if not self.gain_mirroring or pair.left.gain is None:
+            return
+        now = time.monotonic()
+        if now < self._gain_retry_at:
             return
         right = self.cameras["right"]
         try:
             if abs(right.get_gain() - pair.left.gain) > 1e-6:
                 right.set_gain(pair.left.gain)
-                c.gain_updates += 1
-        except DeviceError as exc:
-            log.warning("rig %s: mirroring gain to %s: %s", self.name, right.name, exc)
+                self.counters.add("gain_updates")
+        except Exception as exc:
+            self._gain_retry_at = now + self.errors.record("gain", exc)
+        else:
+            self.errors.ok("gain")
 
-    def _process_loop(self) -> None:
-        while self._running.is_set():
-            with self._dispatch_lock:
-                try:
-                    pair = self._pairs.get(timeout=0.2)
-                except queue.Empty:
-                    continue
-                k = self._dispatched
-                self._dispatched += 1
-            result: R | None = None
+    def _process_step(self, run: _Run) -> None:
+        with run.dispatch_lock:
             try:
-                result = self.compute(pair)
-            except Exception:
-                self.counters.process_errors += 1
-                log.exception("rig %s: processing pair %d failed", self.name, pair.seq)
-            with self._publish_lock:
-                self._done[k] = (pair, result)
-                while self._published in self._done:  # in dispatch (= trigger) order
-                    done_pair, done = self._done.pop(self._published)
-                    self._published += 1
-                    if done is not None:
-                        self.publish(done_pair, done)
-                        self.counters.processed += 1
+                pair = run.pairs.get(timeout=0.2)
+            except queue.Empty:
+                return
+            k = run.dispatched
+            run.dispatched += 1
+        result: object = _Failed("compute did not return")
+        try:
+            result = self.compute(pair)
+        except Exception as exc:
+            # no backoff: the pair queue paces this loop, and the next pair may succeed
+            result = _Failed(f"{type(exc).__name__}: {exc}")
+            self.counters.add("process_errors")
+            self.errors.record("compute", exc)
+        finally:  # slot k is always filled, or publishing would wait for it forever
+            self._finish(run, k, pair, result)
+
+    def _finish(self, run: _Run, k: int, pair: StereoPair, result: object) -> None:
+        """Publish every result that is next in dispatch (= trigger) order."""
+        with run.publish_lock:
+            run.done[k] = (pair, result)
+            while run.published in run.done:
+                done_pair, done = run.done.pop(run.published)
+                run.published += 1
+                if isinstance(done, _Failed):
+                    self._pair_outcome(ok=False, error=done.error)
+                    continue
+                try:
+                    self.publish(done_pair, done)  # type: ignore[arg-type]
+                except Exception as exc:
+                    self.counters.add("publish_errors")
+                    self.errors.record("publish", exc)
+                    self._pair_outcome(ok=False, error=f"publish: {type(exc).__name__}: {exc}")
+                else:
+                    self.counters.add("processed")
+                    self.errors.ok("publish")
+                    self._pair_outcome(ok=True)
+
+    def _pair_outcome(self, *, ok: bool, error: str | None = None) -> None:
+        """Track failed pairs in a row (under the publish lock)."""
+        if ok:
+            if self._failing_pairs:
+                log.info("rig %s: pairs are processed again", self.name)
+            self._failing_pairs, self._failing_since, self._failing_error = 0, None, None
+            return
+        if self._failing_pairs == 0:
+            self._failing_since = time.monotonic()
+        self._failing_pairs += 1
+        self._failing_error = error

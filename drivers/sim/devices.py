@@ -12,6 +12,15 @@ image is written only into the image itself (:mod:`drivers.sim.code`).
 Everything a test might want to reproduce is a function of ``sim.seed`` and
 the trigger sequence number: texture, sensor noise, dropped triggers and
 skew jitter. Wall-clock timing is the only thing that is not.
+
+Threads: a camera's sensor thread and the trigger's timer thread each get
+their own job queue or stop event when started, so one that did not end when
+stopped (it is logged and listed in ``stuck_threads``) can never steal work
+from, or be restarted by, the next start. Counters written from more than one
+thread (a camera's ``overruns``: the trigger's thread, the sensor thread and
+``stop``) are updated under the camera's counter lock; the others have one
+writer each (``missed_triggers``: the trigger's thread; ``dropped_reports``:
+the timer thread).
 """
 
 from __future__ import annotations
@@ -33,9 +42,11 @@ from ..base import (
     DeviceConfigError,
     DeviceDisconnected,
     DeviceNotFound,
+    DeviceStateError,
     DeviceTimeout,
     Frame,
     TriggerPulse,
+    join_thread,
     now_ns,
     put_dropping_oldest,
 )
@@ -209,8 +220,10 @@ class SimCamera(CameraBase):
         exposure_ms: float = 0.2,
         gain: float = 0.0,
         auto_gain: bool = False,
+        join_timeout_s: float = 2.0,
     ) -> None:
         super().__init__(name)
+        self.join_timeout_s = join_timeout_s
         if side not in SIDES:
             raise DeviceConfigError(name, f"side must be one of {SIDES}, got {side!r}")
         self.channel = channel
@@ -226,6 +239,7 @@ class SimCamera(CameraBase):
         self._jobs: queue.Queue[_Job | None] = queue.Queue(maxsize=4)
         self._out: queue.Queue[Frame] = queue.Queue(maxsize=self.QUEUE)
         self._worker: threading.Thread | None = None
+        self._counts_lock = threading.Lock()
         self._frame_no = 0
         self._stale_pending = False
         self._clock_offset_ns = 0
@@ -250,20 +264,23 @@ class SimCamera(CameraBase):
 
     def _start(self) -> None:
         assert self._world is not None
-        self._drain()
+        self._drain(self._out)
         self._stale_pending = self._world.config.stale_first_frame and self.side == "left"
-        self._worker = threading.Thread(target=self._run, name=f"{self.name}-sensor", daemon=True)
+        self._jobs = queue.Queue(maxsize=4)  # this worker's own: see the module docstring
+        self._worker = threading.Thread(
+            target=self._run, args=(self._jobs,), name=f"{self.name}-sensor", daemon=True
+        )
         self._worker.start()
         self._world.add_listener(self)
 
     def _stop(self) -> None:
         if self._world is not None:
             self._world.remove_listener(self)
-        if self._worker is not None:
+        worker, self._worker = self._worker, None
+        if worker is not None:
             self._put_job(None)
-            self._worker.join(timeout=2.0)
-            self._worker = None
-        self._drain()
+            self._join(worker, self.join_timeout_s)
+        self._drain(self._out)
 
     def _read(self, timeout: float) -> Frame:
         if self._lost:
@@ -341,20 +358,24 @@ class SimCamera(CameraBase):
 
     def _put_job(self, job: _Job | None) -> None:
         if put_dropping_oldest(self._jobs, job):
+            self._count_overrun()
+
+    def _count_overrun(self) -> None:
+        with self._counts_lock:
             self.overruns += 1
 
-    def _drain(self) -> None:
-        for q in (self._jobs, self._out):
-            while True:
-                try:
-                    q.get_nowait()
-                except queue.Empty:
-                    break
-
-    def _run(self) -> None:
+    @staticmethod
+    def _drain(q: queue.Queue) -> None:
         while True:
-            job = self._jobs.get()
-            if job is None:
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                break
+
+    def _run(self, jobs: queue.Queue[_Job | None]) -> None:
+        while True:
+            job = jobs.get()
+            if job is None or self._worker is not threading.current_thread():
                 return
             world = self._world
             if world is None:
@@ -423,8 +444,10 @@ class SimCamera(CameraBase):
             exposure_ms=self._exposure_ms,
         )
         self._frame_no += 1
+        if self._worker is not threading.current_thread():
+            return  # stopped while exposing: the frame belongs to no stream
         if put_dropping_oldest(self._out, frame):
-            self.overruns += 1
+            self._count_overrun()
 
 
 class SimTrigger:
@@ -437,8 +460,16 @@ class SimTrigger:
     driver = "sim"
     QUEUE = 256
 
-    def __init__(self, channel: str, *, rate_hz: float = 20.0, width_us: float = 500.0) -> None:
+    def __init__(
+        self,
+        channel: str,
+        *,
+        rate_hz: float = 20.0,
+        width_us: float = 500.0,
+        join_timeout_s: float = 2.0,
+    ) -> None:
         self.name = f"sim://{channel}"
+        self.join_timeout_s = join_timeout_s
         self.channel = channel
         if not 0.0 < rate_hz <= 1000.0:
             raise DeviceConfigError(self.name, f"rate_hz must be in (0, 1000], got {rate_hz}")
@@ -452,6 +483,7 @@ class SimTrigger:
         self._pulses: queue.Queue[TriggerPulse] = queue.Queue(maxsize=self.QUEUE)
         self._thread: threading.Thread | None = None
         self._stop_evt = threading.Event()
+        self._stuck: list[threading.Thread] = []
         self._seq = 0
         self._scene_t = 0.0
         self.dropped_reports = 0
@@ -467,22 +499,34 @@ class SimTrigger:
         self.stop()
         self._world = None
 
+    @property
+    def stuck_threads(self) -> list[str]:
+        """Names of timer threads that did not end when stopped and still run."""
+        self._stuck = [t for t in self._stuck if t.is_alive()]
+        return [t.name for t in self._stuck]
+
     def start(self) -> None:
         if self._world is None:
-            raise RuntimeError(f"{self.name}: start() before open()")
+            raise DeviceStateError(self.name, "start", "closed", "open")
         if self._thread is not None:
             return
-        self._stop_evt.clear()
-        self._thread = threading.Thread(target=self._run, name=f"{self.name}-timer", daemon=True)
+        self._stop_evt = threading.Event()  # this thread's own: see the module docstring
+        self._thread = threading.Thread(
+            target=self._run, args=(self._stop_evt,), name=f"{self.name}-timer", daemon=True
+        )
         self._thread.start()
 
     def stop(self) -> None:
-        if self._thread is not None:
+        thread, self._thread = self._thread, None
+        if thread is not None:
             self._stop_evt.set()
-            self._thread.join(timeout=2.0)
-            self._thread = None
+            if not join_thread(thread, self.join_timeout_s, self.name):
+                self._stuck.append(thread)
 
     def read_pulse(self, timeout: float) -> TriggerPulse:
+        if self._thread is None:
+            state = "open" if self._world is not None else "closed"
+            raise DeviceStateError(self.name, "read_pulse", state, "started")
         try:
             return self._pulses.get(timeout=timeout)
         except queue.Empty:
@@ -495,17 +539,17 @@ class SimTrigger:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _run(self) -> None:
+    def _run(self, stop: threading.Event) -> None:
         period_ns = int(1e9 / self._rate_hz)
         t0 = now_ns() + 5_000_000
         k = 0
-        while not self._stop_evt.is_set():
+        while not stop.is_set():
             due = t0 + k * period_ns
             delay = (due - now_ns()) / 1e9
-            if delay > 0 and self._stop_evt.wait(delay):
+            if delay > 0 and stop.wait(delay):
                 return
             world = self._world
-            if world is None:
+            if world is None or stop.is_set():
                 return
             job = _Job(self._seq, due, self._scene_t)
             world.fire(job)
