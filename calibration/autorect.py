@@ -21,6 +21,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from .model import Rectification, StereoCalibration
+from .rectify import row_diffs
 
 Detector = Literal["orb", "sift"]
 
@@ -86,9 +87,7 @@ def match_features(
 
 
 def _row_diffs(calib: StereoCalibration, rect: Rectification, m: Matches) -> np.ndarray:
-    pl = cv2.undistortPoints(m.left.reshape(-1, 1, 2), calib.K1, calib.D1, R=rect.R1, P=rect.P1)
-    pr = cv2.undistortPoints(m.right.reshape(-1, 1, 2), calib.K2, calib.D2, R=rect.R2, P=rect.P2)
-    return (pl.reshape(-1, 2)[:, 1] - pr.reshape(-1, 2)[:, 1]).astype(np.float64)
+    return row_diffs(calib, rect, m.left, m.right)
 
 
 def _summary(dy: np.ndarray) -> RowAlignment:

@@ -65,9 +65,28 @@ def _gray(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
 
 
-def _orient(corners: np.ndarray) -> np.ndarray:
-    """Put the first corner top-left (smallest x + y), so that both cameras of a
-    pair (and all views) number corners the same way."""
+def _square_centre_value(gray: np.ndarray, quad: np.ndarray) -> float:
+    c = quad.mean(axis=0)
+    return float(cv2.getRectSubPix(gray, (3, 3), (float(c[0]), float(c[1]))).mean())
+
+
+def _orient(gray: np.ndarray, corners: np.ndarray, board: BoardSpec) -> np.ndarray:
+    """Number the corners the same way in both cameras of a pair and in every view.
+
+    The detectors may return a board's corners in either of two orders (the
+    board turned by 180 degrees). Where ``cols + rows`` is odd the two are told
+    apart by colour: the first and last inner squares differ, and the order
+    whose first square is dark is kept, whatever the board's tilt (a rule by
+    position, such as "first corner top-left", flips for a board held at 45
+    degrees in one camera and not in the other). Boards whose squares are
+    symmetric fall back to putting the first corner top-left."""
+    c = board.cols
+    if (board.cols + board.rows) % 2 == 1:
+        first = corners[[0, 1, c + 1, c]]
+        last = corners[[-1, -2, -c - 2, -c - 1]]
+        if _square_centre_value(gray, first) > _square_centre_value(gray, last):
+            corners = corners[::-1].copy()
+        return corners
     if corners[0].sum() > corners[-1].sum():
         corners = corners[::-1].copy()
     return corners
@@ -86,7 +105,7 @@ def detect(image: np.ndarray, board: BoardSpec, *, max_blur_px: float = 4.0) -> 
     # the sector detector finds boards robustly but its corners can be off by
     # 0.3-0.5 px; cornerSubPix brings both detectors under 0.1 px
     corners = _refine(gray, corners.reshape(-1, 1, 2).astype(np.float32), board)
-    pts = _orient(corners.reshape(-1, 2))
+    pts = _orient(gray, corners.reshape(-1, 2), board)
     sharpness = float(
         cv2.estimateChessboardSharpness(gray, board.size, pts.reshape(-1, 1, 2))[0][0]
     )

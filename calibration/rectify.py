@@ -45,3 +45,26 @@ class Rectifier:
             cv2.remap(left, l1[y0:y1], l2[y0:y1], cv2.INTER_LINEAR),
             cv2.remap(right, r1[y0:y1], r2[y0:y1], cv2.INTER_LINEAR),
         )
+
+
+def rectify_points(
+    calib: StereoCalibration, rect: Rectification, left: np.ndarray, right: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rectified coordinates (N, 2) of matching raw points (N, 2) of both cameras."""
+    pl = cv2.undistortPoints(
+        np.asarray(left, np.float64).reshape(-1, 1, 2), calib.K1, calib.D1, R=rect.R1, P=rect.P1
+    )
+    pr = cv2.undistortPoints(
+        np.asarray(right, np.float64).reshape(-1, 1, 2), calib.K2, calib.D2, R=rect.R2, P=rect.P2
+    )
+    return pl.reshape(-1, 2), pr.reshape(-1, 2)
+
+
+def row_diffs(
+    calib: StereoCalibration, rect: Rectification, left: np.ndarray, right: np.ndarray
+) -> np.ndarray:
+    """Signed ``y_left - y_right`` (px) of matching raw points after rectification:
+    zero for a perfect calibration, whatever the scene. The one definition used by
+    the calibration report, model selection and automatic re-rectification."""
+    a, b = rectify_points(calib, rect, left, right)
+    return (a[:, 1] - b[:, 1]).astype(np.float64)

@@ -2,8 +2,10 @@
 is any good.
 
 Procedure: each camera alone (``calibrateCamera``), then ``stereoCalibrate``
-refining everything from there. Views whose reprojection error exceeds
-``outlier_k`` times the median are dropped one round at a time (never more
+refining everything from there, under a lens model chosen by leave-one-view-out
+error (``calibration.model_selection``) or forced by the caller. Views whose
+reprojection error exceeds ``outlier_k`` times the median are dropped one round
+at a time (never more
 than ``max_drop`` of them) and reported. The figures: RMS and per-view error;
 coverage (the share of each image the board reached; under 50 % the lens
 edges are extrapolated); the epipolar error; and the rectified row error,
@@ -14,7 +16,8 @@ the matcher feels.
 from __future__ import annotations
 
 import datetime as dt
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import cv2
@@ -22,9 +25,11 @@ import numpy as np
 
 from .board import BoardSpec
 from .model import Rectification, StereoCalibration
+from .model_selection import BY_NAME, MODEL_NAMES, Candidate, Fit, Selection, fit, select_model
+from .rectify import row_diffs
 
-Model = Literal["plumb_bob", "rational"]
-CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-9)
+Model = Literal["auto", "constrained_same_focal", "constrained", "plumb_bob", "rational"]
+MODELS: tuple[str, ...] = ("auto", *MODEL_NAMES)
 
 
 @dataclass(frozen=True)
@@ -46,6 +51,9 @@ class CalibrationReport:
     rectified_row_err_px: dict[str, float] = field(default_factory=dict)
     coverage: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    model: str = "plumb_bob"
+    model_selection: Selection | None = None  # None when --model forced one
+    seconds: float = float("nan")
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -59,75 +67,33 @@ class CalibrationReport:
             "coverage": self.coverage,
             "image_size": list(self.image_size),
             "warnings": self.warnings,
+            "model": self.model,
+            "model_selection": self.model_selection.as_dict() if self.model_selection else None,
+            "seconds": round(self.seconds, 3),
         }
 
 
-def _flags(model: Model) -> int:
-    return cv2.CALIB_RATIONAL_MODEL if model == "rational" else 0
-
-
-N_COEFFS = {"plumb_bob": 5, "rational": 8}
-
-
-def _stereo(
-    obj: list[np.ndarray],
-    left: list[np.ndarray],
-    right: list[np.ndarray],
-    size: tuple[int, int],
-    model: Model,
-):
-    flags = _flags(model)
-    _, K1, D1, _, _ = cv2.calibrateCamera(
-        obj, left, size, None, None, flags=flags, criteria=CRITERIA
-    )
-    _, K2, D2, _, _ = cv2.calibrateCamera(
-        obj, right, size, None, None, flags=flags, criteria=CRITERIA
-    )
-    rms, K1, D1, K2, D2, R, T, _E, _F, _rv, _tv, per_view = cv2.stereoCalibrateExtended(
-        obj,
-        left,
-        right,
-        K1,
-        D1,
-        K2,
-        D2,
-        size,
-        None,
-        None,
-        flags=flags | cv2.CALIB_USE_INTRINSIC_GUESS,
-        criteria=CRITERIA,
-    )
-    return float(rms), K1, D1, K2, D2, R, T, per_view
-
-
-def calibrate(
+def _drop_outliers(
     views: list[ViewPair],
-    board: BoardSpec,
-    image_size: tuple[int, int],
-    *,
-    model: Model = "plumb_bob",
-    alpha: float = 0.0,
-    outlier_k: float = 3.0,
-    max_drop: float = 0.2,
-    pairs_found: int | None = None,
-    rejected: list[dict[str, str]] | None = None,
-) -> tuple[StereoCalibration, CalibrationReport]:
-    """Calibrate from corner pairs; raises ValueError with too few views."""
-    if len(views) < 3:
-        raise ValueError(f"need at least 3 board views seen by both cameras, got {len(views)}")
-    obj = board.object_points()
+    obj: np.ndarray,
+    size: tuple[int, int],
+    candidate: Candidate,
+    outlier_k: float,
+    max_drop: float,
+) -> tuple[list[ViewPair], list[dict[str, str]], Fit]:
+    """Refit without the worst view while it is an outlier (one per round)."""
     kept = list(views)
     dropped: list[dict[str, str]] = []
     while True:
-        rms, K1, D1, K2, D2, R, T, per_view = _stereo(
-            [obj] * len(kept), [v.left for v in kept], [v.right for v in kept], image_size, model
+        result = fit(
+            candidate, [obj] * len(kept), [v.left for v in kept], [v.right for v in kept], size
         )
-        errors = per_view.max(axis=1)
+        errors = result.per_view.max(axis=1)
         limit = outlier_k * float(np.median(errors))
         worst = int(np.argmax(errors))
         budget = int(max_drop * len(views)) - len(dropped)
         if errors[worst] <= limit or budget <= 0 or len(kept) <= 3:
-            break
+            return kept, dropped, result
         dropped.append(
             {
                 "file": kept[worst].name,
@@ -135,22 +101,59 @@ def calibrate(
             }
         )
         del kept[worst]
-    n = N_COEFFS[model]  # OpenCV 5 returns 14 coefficients, zero past the model's
-    calib = StereoCalibration(
-        image_size,
-        K1,
-        D1.ravel()[:n],
-        K2,
-        D2.ravel()[:n],
-        R,
-        T.ravel(),
-        rms=rms,
+
+
+def calibrate(
+    views: list[ViewPair],
+    board: BoardSpec,
+    image_size: tuple[int, int],
+    *,
+    model: Model = "auto",
+    alpha: float = 0.0,
+    outlier_k: float = 3.0,
+    max_drop: float = 0.2,
+    max_folds: int = 12,
+    pairs_found: int | None = None,
+    rejected: list[dict[str, str]] | None = None,
+) -> tuple[StereoCalibration, CalibrationReport]:
+    """Calibrate from corner pairs; raises ValueError with too few views.
+
+    ``model="auto"`` drops outlier views under the full plumb_bob model, then
+    lets :func:`calibration.model_selection.select_model` choose the lens model
+    by leave-one-view-out error (with 4 views or more); any other name forces
+    that model."""
+    t0 = time.perf_counter()
+    if len(views) < 3:
+        raise ValueError(f"need at least 3 board views seen by both cameras, got {len(views)}")
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
+    obj = board.object_points()
+    first = BY_NAME["plumb_bob" if model == "auto" else model]
+    kept, dropped, result = _drop_outliers(views, obj, image_size, first, outlier_k, max_drop)
+    selection = None
+    chosen = first
+    if model == "auto" and len(kept) >= 4:
+        selection = select_model(
+            obj, [v.left for v in kept], [v.right for v in kept], image_size,
+            alpha=alpha, max_folds=max_folds,
+        )  # fmt: skip
+        chosen = BY_NAME[selection.chosen]
+        if chosen is not first:
+            result = fit(
+                chosen, [obj] * len(kept), [v.left for v in kept], [v.right for v in kept],
+                image_size,
+            )  # fmt: skip
+    errors = result.per_view.max(axis=1)
+    fitted = result.calib
+    calib = replace(
+        fitted,
+        rms=result.rms,
         per_view_errors=tuple(float(e) for e in errors),
         meta={
             "created_at": dt.datetime.now(dt.UTC).isoformat(),
             "alpha": alpha,
             "board": {"cols": board.cols, "rows": board.rows, "square_m": board.square_m},
-            "model": model,
+            "model": chosen.name,
         },
     )
     rect = calib.rectify(alpha)
@@ -159,10 +162,10 @@ def calibrate(
         pairs_found=len(views) if pairs_found is None else pairs_found,
         pairs_used=len(kept),
         rejected=[*(rejected or []), *dropped],
-        rms=rms,
+        rms=result.rms,
         per_view=[
             {"file": v.name, "left_px": float(e[0]), "right_px": float(e[1])}
-            for v, e in zip(kept, per_view, strict=True)
+            for v, e in zip(kept, result.per_view, strict=True)
         ],
         epipolar_err_px=epipolar_error(calib, kept),
         rectified_row_err_px=rectified_row_error(calib, rect, kept),
@@ -170,6 +173,8 @@ def calibrate(
             "left": coverage([v.left for v in kept], image_size, board),
             "right": coverage([v.right for v in kept], image_size, board),
         },
+        model=chosen.name,
+        model_selection=selection,
     )
     for side, share in report.coverage.items():
         if share < 0.5:
@@ -177,6 +182,7 @@ def calibrate(
                 f"{side} coverage {share:.0%}: the board never reached much of the image; "
                 "the lens model is extrapolated there"
             )
+    report.seconds = time.perf_counter() - t0
     return calib, report
 
 
@@ -198,22 +204,11 @@ def epipolar_error(calib: StereoCalibration, views: list[ViewPair]) -> float:
     return total / n
 
 
-def rectified_rows(
-    calib: StereoCalibration, rect: Rectification, view: ViewPair
-) -> tuple[np.ndarray, np.ndarray]:
-    """Rectified coordinates (N, 2) of a view's corners in both cameras."""
-    pl = cv2.undistortPoints(view.left.reshape(-1, 1, 2), calib.K1, calib.D1, R=rect.R1, P=rect.P1)
-    pr = cv2.undistortPoints(view.right.reshape(-1, 1, 2), calib.K2, calib.D2, R=rect.R2, P=rect.P2)
-    return pl.reshape(-1, 2), pr.reshape(-1, 2)
-
-
 def rectified_row_error(
     calib: StereoCalibration, rect: Rectification, views: list[ViewPair]
 ) -> dict[str, float]:
     """|y_left - y_right| of matching corners after rectification: median and p95 (px)."""
-    diffs = np.concatenate(
-        [np.abs(a[:, 1] - b[:, 1]) for a, b in (rectified_rows(calib, rect, v) for v in views)]
-    )
+    diffs = np.abs(np.concatenate([row_diffs(calib, rect, v.left, v.right) for v in views]))
     return {"median": float(np.median(diffs)), "p95": float(np.percentile(diffs, 95))}
 
 

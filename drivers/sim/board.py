@@ -171,10 +171,13 @@ def board_poses(
     seed: int = 0,
     distance_m: tuple[float, float] = (0.7, 1.6),
     max_tilt_deg: float = 35.0,
+    spread: float = 1.0,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """``count`` poses that keep the whole board inside every camera, spread
     over a 3x3 grid of image regions and tilted in turn, as a careful person
-    holds a board for calibration."""
+    holds a board for calibration. ``spread`` scales the grid about the image
+    centre: 1 reaches the image's corners, 0 puts every board in the middle,
+    as a hurried person does (views that leave the lens edges unseen)."""
     rng = np.random.default_rng(seed)
     poses: list[tuple[np.ndarray, np.ndarray]] = []
     cam = cameras[0]
@@ -192,6 +195,8 @@ def board_poses(
         # aim at one cell of a 3x3 grid; pull towards the centre until the board fits
         u = cam.width * (0.15 + 0.35 * gx + rng.uniform(-0.05, 0.05))
         v = cam.height * (0.15 + 0.35 * gy + rng.uniform(-0.05, 0.05))
+        u = K[0, 2] + spread * (u - K[0, 2])
+        v = K[1, 2] + spread * (v - K[1, 2])
         for pull in np.linspace(0.0, 1.0, 8):
             uu = u + pull * (K[0, 2] - u)
             vv = v + pull * (K[1, 2] - v)
