@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import logging
+import socket
 from pathlib import Path
 from typing import Annotated
 
 import typer
+from rigsync.drivers.version import version as _version
 
 from . import calibrate_cli, depth_cli
 from .config import ConfigError, ConfigFile, RigConfig, load_config
+from .console import fail, line
 
 app = typer.Typer(
     name="rigsync",
@@ -31,7 +34,7 @@ def _load_or_exit(path: Path) -> ConfigFile:
         return load_config(path)
     except ConfigError as exc:
         for issue in exc.issues:
-            typer.echo(issue.format(exc.filename), err=True)
+            line(issue.format(exc.filename), err=True)
         raise typer.Exit(2) from None
 
 
@@ -49,6 +52,34 @@ def _describe(rig: RigConfig) -> str:
     return ", ".join(parts)
 
 
+LOG_LEVELS = ("debug", "info", "warning", "error", "critical")
+
+
+def _log_level(value: str) -> str:
+    """``--log-level``, any case, one of :data:`LOG_LEVELS`."""
+    if value.lower() not in LOG_LEVELS:
+        raise typer.BadParameter(f"expected one of {', '.join(LOG_LEVELS)}, got {value!r}")
+    return value.lower()
+
+
+def check_listen(host: str, port: int) -> None:
+    """Refuse an address the service could not listen on, before any rig starts:
+    a host that does not resolve, an address not on this machine, a port in use.
+    The probe binds as uvicorn will (SO_REUSEADDR) and closes at once."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError) as exc:
+        reason = exc.strerror if isinstance(exc, socket.gaierror) else str(exc)
+        raise fail(f"--host {host}: cannot resolve: {reason}") from None
+    family, kind, proto, _, address = infos[0]
+    try:
+        with socket.socket(family, kind, proto) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            probe.bind(address)
+    except OSError as exc:
+        raise fail(f"--host {host} --port {port}: cannot listen: {exc.strerror or exc}") from None
+
+
 @app.command()
 def serve(
     config: Annotated[
@@ -59,28 +90,35 @@ def serve(
     ] = None,
     host: Annotated[str, typer.Option(help="Address to listen on.")] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="TCP port.", min=1, max=65535)] = 8000,
-    log_level: Annotated[str, typer.Option(help="debug, info, warning or error.")] = "info",
+    log_level: Annotated[
+        str,
+        typer.Option(
+            help="Logging threshold.", metavar="[" + "|".join(LOG_LEVELS) + "]", callback=_log_level
+        ),
+    ] = "info",
 ) -> None:
     """Run the service: start every rig in the config and serve it over HTTP."""
+    cfg = _load_or_exit(config) if config is not None else None
+    check_listen(host, port)  # before any rig starts
     import uvicorn
 
     from .app import create_app
 
+    level = log_level.lower()
     logging.basicConfig(
-        level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+        level=level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
-    cfg = _load_or_exit(config) if config is not None else None
     application = create_app(cfg)
     base = f"http://{host}:{port}"
     names = list(application.state.manager.rigs)
-    typer.echo(f"rigsync {application.version} serving {', '.join(names)} on {base}")
-    typer.echo(f"  {base}/health")
-    typer.echo(f"  {base}/rigs")
+    line(f"rigsync {application.version} serving {', '.join(names)} on {base}")
+    line(f"  {base}/health")
+    line(f"  {base}/rigs")
     for name in names:
-        typer.echo(f"  {base}/rigs/{name}/scans/latest")
-        typer.echo(f"  {base}/rigs/{name}/depth/latest")
-    typer.echo(f"  {base}/docs")
-    uvicorn.run(application, host=host, port=port, log_level=log_level.lower())
+        line(f"  {base}/rigs/{name}/scans/latest")
+        line(f"  {base}/rigs/{name}/depth/latest")
+    line(f"  {base}/docs")
+    uvicorn.run(application, host=host, port=port, log_level=level)
 
 
 @app.command("check-config")
@@ -89,15 +127,13 @@ def check_config(file: ConfigArg) -> None:
     or one line per rig when it is valid."""
     cfg = _load_or_exit(file)
     for rig in cfg.rigs:
-        typer.echo(_describe(rig))
+        line(_describe(rig))
 
 
 @app.command()
 def version() -> None:
     """Print the rigsync version."""
-    from .app import version as _version
-
-    typer.echo(f"rigsync {_version()}")
+    line(f"rigsync {_version()}")
 
 
 calibrate_cli.register(app)

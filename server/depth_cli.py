@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import cv2
 import numpy as np
@@ -14,7 +15,8 @@ from rigsync.depth.depth import to_millimetres
 from rigsync.depth.obstacles import hint_for
 from rigsync.depth.pipeline import Pipeline, nearest
 
-from .console import fail
+from .console import fail, line, print_json
+from .files import ImageReadError, read_image
 
 
 def disparity_colour(disparity: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -41,37 +43,34 @@ def _npy(path: Path, array: np.ndarray) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def depth(
-    calib: Annotated[Path, typer.Option(help="Calibration file (rigsync, OpenCV, ROS, ZED).")],
-    left: Annotated[Path, typer.Option(help="Left (raw) image.")],
-    right: Annotated[Path, typer.Option(help="Right (raw) image.")],
-    out: Annotated[Path, typer.Option(help="Folder for the outputs.")],
-    config: Annotated[
-        Path | None, typer.Option(help="Rig config for matcher, roi, scan and obstacles.")
-    ] = None,
-    rig: Annotated[str | None, typer.Option(help="Rig of --config, if it has several.")] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
-) -> None:
-    """Disparity, depth, laser scans and obstacles of one stereo pair; writes
-    disparity.png (JET) and .npy, depth.png (16-bit mm) and .npy (float32 m),
-    scans.json and obstacles.json into --out."""
-    images = []
-    for name, path in (("--left", left), ("--right", right)):
-        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            raise fail(f"{name}: cannot read image {path}")
-        images.append(img)
-    if images[0].shape != images[1].shape:
-        raise fail(
-            f"--left is {images[0].shape[1]}x{images[0].shape[0]} but --right is "
-            f"{images[1].shape[1]}x{images[1].shape[0]}"
-        )
+def check_out_folder(out: Path) -> None:
+    """Refuse an ``--out`` that cannot become a folder of outputs, before any
+    work and without creating anything: a file, a path under a file, a folder
+    that cannot be written."""
+    if out.exists() and not out.is_dir():
+        raise fail(f"--out {out}: is a file, expected a folder (created if missing)")
+    parent = out
+    while not parent.exists():  # the nearest folder that exists must take the new ones
+        if parent.parent == parent:
+            break
+        parent = parent.parent
+    if parent != out and not parent.is_dir():
+        raise fail(f"--out {out}: {parent} is a file, expected a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise fail(f"--out {out}: {parent} is not writable, expected a folder it can write to")
+
+
+def _make_out_folder(out: Path) -> None:
     try:
-        pipe = Pipeline.from_files(calib, config, rig, obstacles=True)
-        res = pipe.process(images[0], images[1])
-    except ValueError as exc:
-        raise fail(str(exc)) from None
-    out.mkdir(parents=True, exist_ok=True)
+        out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise fail(f"--out {out}: is a file, expected a folder (created if missing)") from None
+    except OSError as exc:
+        raise fail(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
+
+
+def _write_outputs(out: Path, pipe: Pipeline, res: Any) -> tuple[dict[str, Any], list[Any]]:
+    """Every output file; returns the avoidance hint and the obstacles found."""
     m = pipe.matcher_params
     _png(
         out / "disparity.png",
@@ -94,6 +93,46 @@ def depth(
             default=str,
         ),
     )
+    return hint, found
+
+
+def depth(
+    calib: Annotated[Path, typer.Option(help="Calibration file (rigsync, OpenCV, ROS, ZED).")],
+    left: Annotated[Path, typer.Option(help="Left (raw) image.")],
+    right: Annotated[Path, typer.Option(help="Right (raw) image.")],
+    out: Annotated[Path, typer.Option(help="Folder for the outputs.")],
+    config: Annotated[
+        Path | None, typer.Option(help="Rig config for matcher, roi, scan and obstacles.")
+    ] = None,
+    rig: Annotated[str | None, typer.Option(help="Rig of --config, if it has several.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print a JSON summary.")] = False,
+) -> None:
+    """Disparity, depth, laser scans and obstacles of one stereo pair; writes
+    disparity.png (JET) and .npy, depth.png (16-bit mm) and .npy (float32 m),
+    scans.json and obstacles.json into --out."""
+    check_out_folder(out)
+    images = []
+    for name, path in (("--left", left), ("--right", right)):
+        try:
+            images.append(read_image(path))
+        except ImageReadError as exc:
+            raise fail(f"{name} {exc}") from None
+    if images[0].shape != images[1].shape:
+        raise fail(
+            f"--left is {images[0].shape[1]}x{images[0].shape[0]} but --right is "
+            f"{images[1].shape[1]}x{images[1].shape[0]}"
+        )
+    try:
+        pipe = Pipeline.from_files(calib, config, rig, obstacles=True)
+        res = pipe.process(images[0], images[1])
+    except ValueError as exc:
+        raise fail(str(exc)) from None
+    _make_out_folder(out)
+    try:
+        hint, found = _write_outputs(out, pipe, res)
+    except OSError as exc:
+        where = exc.filename or out
+        raise fail(f"--out {out}: cannot write {where}: {exc.strerror or exc}") from None
     near = nearest(res.horizontal)
     summary = {
         "timings_ms": res.timings_ms,
@@ -104,15 +143,15 @@ def depth(
         "out": str(out),
     }
     if as_json:
-        typer.echo(json.dumps(summary, default=str))
+        print_json(summary)
     else:
         t = res.timings_ms
-        typer.echo(
+        line(
             f"{out}: valid {res.valid_fraction:.0%} of pixels, "
             f"{t['total']:.1f} ms (match {t['match']:.1f} ms), {len(found)} obstacles"
         )
         if near:
-            typer.echo(f"nearest scan return {near[0]:.2f} m at {near[1]:+.1f} deg")
+            line(f"nearest scan return {near[0]:.2f} m at {near[1]:+.1f} deg")
 
 
 def register(app: typer.Typer) -> None:
