@@ -21,7 +21,9 @@ import configparser
 import logging
 import os
 import re
+import stat
 import tempfile
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +32,7 @@ from typing import Any
 import cv2
 import numpy as np
 import yaml
+from rigsync.drivers.zed_modes import ZED_MODES
 
 from .model import StereoCalibration
 
@@ -54,14 +57,42 @@ class CalibrationFileError(ValueError):
         super().__init__(f"{where}: {message}")
 
 
+_umask_lock = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where the system says it
+    (Linux: ``/proc/self/status``); elsewhere set and restored under a lock."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for row in f:
+                if row.startswith("Umask:"):
+                    return int(row.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    with _umask_lock:
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return mask
+
+
 def atomic_write_bytes(path: Path | str, data: bytes) -> None:
     """Write ``data`` so that ``path`` holds either the old or the new content,
-    never a torn file: temp file in the same folder, fsync, rename, fsync folder."""
+    never a torn file: temp file in the same folder, fsync, rename, fsync folder.
+
+    The file gets the mode a plain ``open`` would give it: an existing file's
+    own mode, a new one ``0o666`` less the umask (``mkstemp`` alone makes every
+    file 0600, private whatever the user asked for)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        mode = stat.S_IMODE(path.stat().st_mode)
+    except FileNotFoundError:
+        mode = 0o666 & ~current_umask()
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), mode)
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
@@ -707,12 +738,10 @@ def find_ros_pair(folder: Path) -> tuple[Path, Path] | None:
 
 # --------------------------------------------------------------------------- ZED factory file
 
-# Per-eye sizes of the ZED modes (zed-open-capture's videocapture_def.hpp).
+# Per-eye sizes of the ZED modes by the factory file's section suffix (one table
+# for the camera config and this reader: rigsync.drivers.zed_modes).
 ZED_RESOLUTIONS: dict[str, tuple[int, int]] = {
-    "2K": (2208, 1242),
-    "FHD": (1920, 1080),
-    "HD": (1280, 720),
-    "VGA": (672, 376),
+    m.section: (m.width, m.height) for m in ZED_MODES.values()
 }
 _ZED_ALIASES = {"HD2K": "2K", "HD1080": "FHD", "HD720": "HD"}
 

@@ -12,12 +12,12 @@ from __future__ import annotations
 import datetime as dt
 import os
 from collections.abc import Sequence
-from importlib import metadata
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import yaml
+from rigsync.drivers.version import version
 
 from . import formats
 from .formats import (
@@ -47,19 +47,12 @@ FORMAT_KEY = "rigsync_calibration"
 FORMAT_VERSION = 1
 
 
-def _version() -> str:
-    try:
-        return metadata.version("rigsync")
-    except metadata.PackageNotFoundError:
-        return "unknown"
-
-
 def save_calibration(path: Path | str, calib: StereoCalibration) -> None:
     rect = calib.rectify(float(calib.meta.get("alpha", 0.0)))
     doc: dict[str, Any] = {
         FORMAT_KEY: FORMAT_VERSION,
         "created_at": calib.meta.get("created_at") or dt.datetime.now(dt.UTC).isoformat(),
-        "rigsync_version": _version(),
+        "rigsync_version": version(),
         "image_size": list(calib.image_size),
         "K1": calib.K1.tolist(),
         "D1": calib.D1.tolist(),
@@ -81,16 +74,24 @@ def save_calibration(path: Path | str, calib: StereoCalibration) -> None:
     atomic_write_text(path, yaml.safe_dump(doc, sort_keys=False, default_flow_style=None))
 
 
+def _expected(shape: tuple[int, ...] | None) -> str:
+    if shape is None:
+        return "expected a list of numbers"
+    if len(shape) == 1:
+        return f"expected a list of {shape[0]} numbers"
+    return f"expected {shape[0]} rows of {shape[1]} numbers"
+
+
 def _matrix(path: Path, doc: dict[str, Any], key: str, shape: tuple[int, ...] | None) -> np.ndarray:
     if key not in doc:
         raise CalibrationFileError(path, key, "missing")
     try:
         value = np.asarray(doc[key], dtype=np.float64)
     except (TypeError, ValueError):
-        raise CalibrationFileError(path, key, f"expected numbers, got {doc[key]!r}") from None
+        raise CalibrationFileError(path, key, f"{_expected(shape)}, got {doc[key]!r}") from None
     if shape is not None and value.shape != shape:
         raise CalibrationFileError(
-            path, key, f"expected shape {list(shape)}, got {list(value.shape)}"
+            path, key, f"{_expected(shape)} (shape {list(shape)}), got {doc[key]!r}"
         )
     if not np.all(np.isfinite(value)):
         raise CalibrationFileError(path, key, "contains non-finite values")
@@ -111,25 +112,47 @@ def load_calibration(path: Path | str) -> StereoCalibration:
         raise CalibrationFileError(
             path, "image_size", f"expected two positive integers, got {doc['image_size']}"
         )
-    d1 = _matrix(path, doc, "D1", None).ravel()
-    d2 = _matrix(path, doc, "D2", None).ravel()
-    for key, d in (("D1", d1), ("D2", d2)):
-        if d.size not in (4, 5, 8, 12, 14):
-            raise CalibrationFileError(
-                path, key, f"expected 4, 5, 8, 12 or 14 coefficients, got {d.size}"
-            )
-    return StereoCalibration(
-        image_size=(int(size[0]), int(size[1])),
-        K1=_matrix(path, doc, "K1", (3, 3)),
-        D1=d1,
-        K2=_matrix(path, doc, "K2", (3, 3)),
-        D2=d2,
-        R=_matrix(path, doc, "R", (3, 3)),
-        T=_matrix(path, doc, "T", (3,)),
-        rms=doc.get("rms"),
-        per_view_errors=tuple(doc.get("per_view_errors") or ()),
-        meta={k: doc[k] for k in ("created_at", "board", "rigsync_version") if k in doc},
-    )
+    # in the file's order, so the first field reported is the first one wrong
+    K1 = _matrix(path, doc, "K1", (3, 3))
+    D1 = _coefficients(path, doc, "D1")
+    K2 = _matrix(path, doc, "K2", (3, 3))
+    D2 = _coefficients(path, doc, "D2")
+    R = _matrix(path, doc, "R", (3, 3))
+    T = _matrix(path, doc, "T", (3,))
+    rms = doc.get("rms")
+    if rms is not None and (isinstance(rms, bool) or not isinstance(rms, int | float)):
+        raise CalibrationFileError(path, "rms", f"expected a number or null, got {rms!r}")
+    per_view = doc.get("per_view_errors") or []
+    if not isinstance(per_view, list) or not all(
+        isinstance(e, int | float) and not isinstance(e, bool) for e in per_view
+    ):
+        raise CalibrationFileError(
+            path, "per_view_errors", f"expected a list of numbers, got {per_view!r}"
+        )
+    try:
+        return StereoCalibration(
+            image_size=(int(size[0]), int(size[1])),
+            K1=K1,
+            D1=D1,
+            K2=K2,
+            D2=D2,
+            R=R,
+            T=T,
+            rms=None if rms is None else float(rms),
+            per_view_errors=tuple(float(e) for e in per_view),
+            meta={k: doc[k] for k in ("created_at", "board", "rigsync_version") if k in doc},
+        )
+    except ValueError as exc:
+        raise CalibrationFileError(path, None, str(exc)) from None
+
+
+def _coefficients(path: Path, doc: dict[str, Any], key: str) -> np.ndarray:
+    d = _matrix(path, doc, key, None).ravel()
+    if d.size not in (4, 5, 8, 12, 14):
+        raise CalibrationFileError(
+            path, key, f"expected 4, 5, 8, 12 or 14 coefficients, got {d.size}: {doc[key]!r}"
+        )
+    return d
 
 
 # --------------------------------------------------------------------------- any format

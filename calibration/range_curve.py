@@ -26,13 +26,13 @@ import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 import yaml
+from rigsync.drivers.version import version
 from scipy.optimize import OptimizeWarning, curve_fit
 
 from .formats import CalibrationFileError, atomic_write_text, read_yaml
@@ -398,20 +398,13 @@ def fit_range_curve(
 # --------------------------------------------------------------------------- files
 
 
-def _version() -> str:
-    try:
-        return metadata.version("rigsync")
-    except metadata.PackageNotFoundError:
-        return "unknown"
-
-
 def save_range_curve(path: Path | str, curve: RangeCurve) -> None:
     """Write ``curve`` as versioned YAML, atomically, so a reader never sees
     a torn file. Floats are written at full precision and load back exactly."""
     doc: dict[str, Any] = {
         FORMAT_KEY: FORMAT_VERSION,
         "created_at": curve.created_at or dt.datetime.now(dt.UTC).isoformat(),
-        "rigsync_version": _version(),
+        "rigsync_version": version(),
         "model": curve.model,
         "params": curve.params_by_name(),
         "residuals": list(curve.residuals_m),

@@ -5,10 +5,9 @@ Procedure: each camera alone (``calibrateCamera``), then ``stereoCalibrate``
 refining everything from there, under a lens model chosen by leave-one-view-out
 error (``calibration.model_selection``) or forced by the caller. Views whose
 reprojection error exceeds ``outlier_k`` times the median are dropped one round
-at a time (never more
-than ``max_drop`` of them) and reported. The figures: RMS and per-view error;
-coverage (the share of each image the board reached; under 50 % the lens
-edges are extrapolated); the epipolar error; and the rectified row error,
+at a time (never more than ``max_drop`` of them) and reported. The figures: RMS
+and per-view error; coverage (the share of each image the board reached; under
+50 % the lens edges are extrapolated); the epipolar error; and the rectified row error,
 ``|y_left - y_right|`` of matching corners after rectification, which is what
 the matcher feels.
 """

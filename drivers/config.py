@@ -8,6 +8,8 @@ from typing import Annotated, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
+from .zed_modes import ZED_MODES
+
 Gain = Annotated[float, Field(ge=0.0, le=100.0)]
 
 
@@ -96,15 +98,6 @@ class SimCameras(_StereoSettings):
     """The two simulated cameras (uEye-like: gain 0..100)."""
 
 
-ZED_MODES: dict[str, tuple[int, int, tuple[int, ...]]] = {
-    # per-eye width, height, frame rates (zed-open-capture's modes)
-    "2k": (2208, 1242, (15,)),
-    "1080p": (1920, 1080, (15, 30)),
-    "720p": (1280, 720, (15, 30, 60)),
-    "vga": (672, 376, (15, 30, 60, 100)),
-}
-
-
 class ZedCameras(_Strict):
     """One ZED on USB 3.0: a UVC device whose frames hold both views side by side."""
 
@@ -117,18 +110,18 @@ class ZedCameras(_Strict):
     @classmethod
     def _mode(cls, v: int, info: ValidationInfo) -> int:
         resolution = info.data.get("resolution")
-        if resolution is not None and v not in ZED_MODES[resolution][2]:
-            allowed = ", ".join(map(str, ZED_MODES[resolution][2]))
+        if resolution is not None and v not in ZED_MODES[resolution].fps:
+            allowed = ", ".join(map(str, ZED_MODES[resolution].fps))
             raise ValueError(f"must be one of {allowed} at {resolution}, got {v}")
         return v
 
     @property
     def width(self) -> int:
-        return ZED_MODES[self.resolution][0]
+        return ZED_MODES[self.resolution].width
 
     @property
     def height(self) -> int:
-        return ZED_MODES[self.resolution][1]
+        return ZED_MODES[self.resolution].height
 
 
 class UvcDevice(_Strict):

@@ -1,11 +1,14 @@
-"""The installed rigsync version, from the package metadata: one place for it."""
+"""rigsync's version, from the installed distribution's metadata: the one place
+every package asks (files rigsync writes record it; ``rigsync version`` shows it)."""
 
-from importlib.metadata import PackageNotFoundError
-from importlib.metadata import version as _dist_version
+from __future__ import annotations
+
+from importlib import metadata
 
 
 def version() -> str:
+    """The installed version, or ``0+unknown`` when run from a tree that is not installed."""
     try:
-        return _dist_version("rigsync")
-    except PackageNotFoundError:
+        return metadata.version("rigsync")
+    except metadata.PackageNotFoundError:
         return "0+unknown"
