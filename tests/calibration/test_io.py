@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -58,20 +59,41 @@ def test_round_trip(tmp_path: Path) -> None:
         (
             lambda d: d.__setitem__("K2", [[1, 0], [0, 1]]),
             "K2",
-            "expected shape [3, 3], got [2, 2]",
+            "expected 3 rows of 3 numbers (shape [3, 3]), got [[1, 0], [0, 1]]",
         ),
-        (lambda d: d.__setitem__("T", [0.2, 0]), "T", "expected shape [3], got [2]"),
+        (
+            lambda d: d.__setitem__("T", [0.2, 0]),
+            "T",
+            "expected a list of 3 numbers (shape [3]), got [0.2, 0]",
+        ),
         (
             lambda d: d.__setitem__("D1", [0.1, 0.2, 0.3]),
             "D1",
-            "expected 4, 5, 8, 12 or 14 coefficients, got 3",
+            "expected 4, 5, 8, 12 or 14 coefficients, got 3: [0.1, 0.2, 0.3]",
+        ),
+        # the field that is wrong, not one checked earlier (this was "D1: missing")
+        (lambda d: d.__setitem__("K1", "x"), "K1", "expected 3 rows of 3 numbers, got 'x'"),
+        (
+            lambda d: (d.__setitem__("K1", "x"), d.pop("D1")),
+            "K1",
+            "expected 3 rows of 3 numbers, got 'x'",
+        ),
+        (lambda d: d.__setitem__("rms", "low"), "rms", "expected a number or null, got 'low'"),
+        (
+            lambda d: d.__setitem__("per_view_errors", ["a"]),
+            "per_view_errors",
+            "expected a list of numbers, got ['a']",
         ),
         (
             lambda d: d.__setitem__("image_size", [752, -1]),
             "image_size",
             "expected two positive integers, got [752, -1]",
         ),
-        (lambda d: d.__setitem__("R", "identity"), "R", "expected numbers, got 'identity'"),
+        (
+            lambda d: d.__setitem__("R", "identity"),
+            "R",
+            "expected 3 rows of 3 numbers, got 'identity'",
+        ),
         (
             lambda d: d.__setitem__("rigsync_calibration", 9),
             "rigsync_calibration",
@@ -107,3 +129,21 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path: Path, monk
         atomic_write_text(path, "new\n")
     assert path.read_text() == "old\n"
     assert [p.name for p in tmp_path.iterdir()] == ["c.yaml"]  # no temp file left behind
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_atomic_write_gives_the_mode_a_plain_open_would(tmp_path: Path, umask: int) -> None:
+    old = os.umask(umask)
+    try:
+        plain = tmp_path / "plain.txt"
+        plain.write_text("x")
+        ours = tmp_path / "ours.yaml"
+        save_calibration(ours, sim_calibration())
+        assert stat.S_IMODE(ours.stat().st_mode) == stat.S_IMODE(plain.stat().st_mode)
+        assert stat.S_IMODE(ours.stat().st_mode) == 0o666 & ~umask
+        # an existing file keeps its own mode, as open("w") keeps it
+        os.chmod(ours, 0o640)
+        save_calibration(ours, sim_calibration())
+        assert stat.S_IMODE(ours.stat().st_mode) == 0o640
+    finally:
+        os.umask(old)
