@@ -23,6 +23,7 @@ import contextlib
 import json
 import math
 import socket
+from collections import Counter
 from dataclasses import dataclass, replace
 from types import TracebackType
 from typing import Annotated, Any
@@ -426,9 +427,11 @@ class UdpNotifier:
     says how many (and the :attr:`truncated` attribute counts such sends).
 
     The socket is non-blocking and unconnected (ICMP "port unreachable" is
-    then never reported back): ``send`` never waits and never raises. A
-    full send buffer or any socket error counts in :attr:`dropped` and
-    returns False; the caller is a frame loop that must not stall for a
+    then never reported back, so a datagram to a port nobody listens on is
+    "sent"): ``send`` never waits and never raises. A full send buffer or
+    any socket error counts in :attr:`dropped` and returns False, and
+    :attr:`drop_reasons` counts each cause (the exception's class name, or
+    ``"closed"``); the caller is a frame loop that must not stall for a
     listener that is slow or gone. The host name is resolved once, here.
     """
 
@@ -440,6 +443,7 @@ class UdpNotifier:
         self.sent = 0
         self.dropped = 0
         self.truncated = 0
+        self.drop_reasons: Counter[str] = Counter()
 
     def _payload(self, rig: str, stamp_ns: int, obstacles: list[Obstacle]) -> bytes:
         ordered = sorted(
@@ -475,16 +479,20 @@ class UdpNotifier:
 
     def send(self, rig: str, stamp_ns: int, obstacles: list[Obstacle]) -> bool:
         """One datagram; True when the kernel took it. Never blocks or raises."""
+        if self._sock is None:
+            return self._drop("closed")
         try:
-            if self._sock is None:
-                raise OSError("notifier is closed")
             data = self._payload(rig, stamp_ns, obstacles)
             self._sock.sendto(data, self.address)
-        except (OSError, ValueError, TypeError, OverflowError):  # BlockingIOError: OSError
-            self.dropped += 1
-            return False
+        except (OSError, ValueError, TypeError, OverflowError) as exc:  # BlockingIOError: OSError
+            return self._drop(type(exc).__name__)
         self.sent += 1
         return True
+
+    def _drop(self, reason: str) -> bool:
+        self.dropped += 1
+        self.drop_reasons[reason] += 1
+        return False
 
     def close(self) -> None:
         if self._sock is not None:

@@ -3,8 +3,6 @@ whose answers are known."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 from rigsync.depth.cloud import (
@@ -235,18 +233,21 @@ def test_cluster_edge_cases() -> None:
         cluster_depth_adaptive(lone, eps0_m=0.0)
 
 
-def test_cluster_a_full_stereo_frame_in_well_under_a_second() -> None:
+def test_cluster_a_full_stereo_frame() -> None:
     """752 x 240 all valid: a wall at 12 m, a block at 3 m, a post at 1.6 m;
-    10 % is ~18k points, at 1/6 (the brief's ~30k) 30k."""
+    10 % is ~18k points, at 1/6 (the brief's ~30k) 30k. Each object is one
+    cluster of all its points. (How long it takes is benchmarks/pipeline.py's
+    ``clustering``.)"""
     depth = np.full((H, W), 12.0, dtype=np.float32)
     add_patch(depth, (-2.0, 0.5), (-0.4, 0.4), 3.0)
     add_patch(depth, (0.3, 0.5), (-0.5, 0.5), 1.6)
     pts = flat_cloud(stereo_noise(depth), F, F, CX, CY, fraction=1 / 6)
     assert len(pts) == pytest.approx(30_000, rel=0.01)
-    best = np.inf
-    for _ in range(2):
-        t = time.perf_counter()
-        labels = cluster_depth_adaptive(pts)
-        best = min(best, time.perf_counter() - t)
-    assert best < 1.0
-    assert 3 <= labels.max() + 1 <= 6
+    labels = cluster_depth_adaptive(pts)
+    assert labels.max() + 1 == 3
+    found = set()
+    for z in (12.0, 3.0, 1.6):
+        mine = labels[np.abs(pts[:, 2] - z) < 0.1 * z]
+        assert mine.size > 50 and (mine == mine[0]).all() and mine[0] >= 0
+        found.add(int(mine[0]))
+    assert len(found) == 3

@@ -4,7 +4,10 @@ call gives, and the strip count must follow the mode and the cores."""
 from __future__ import annotations
 
 import functools
+import gc
 import itertools
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -28,7 +31,8 @@ def rectified_band() -> tuple[np.ndarray, np.ndarray]:
 def band_disparity(**changes: object) -> np.ndarray:
     left, right = rectified_band()
     params = MatcherParams(**{**UAV_MATCHER, **changes})
-    return Matcher(params).compute_band(left, right, 0, left.shape[1])
+    with Matcher(params) as m:
+        return m.compute_band(left, right, 0, left.shape[1])
 
 
 def differing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -57,10 +61,10 @@ def test_the_overlap_is_what_makes_strips_exact() -> None:
 
 def test_a_narrowed_range_reaches_every_strip() -> None:
     left, right = rectified_band()
-    m = Matcher(MatcherParams(**UAV_MATCHER, strips=2))
-    m.compute_band(left, right, 0, left.shape[1])
-    m.set_num_disparities(32)
-    narrowed = m.compute_band(left, right, 0, left.shape[1])
+    with Matcher(MatcherParams(**UAV_MATCHER, strips=2)) as m:
+        m.compute_band(left, right, 0, left.shape[1])
+        m.set_num_disparities(32)
+        narrowed = m.compute_band(left, right, 0, left.shape[1])
     assert not differing(narrowed, band_disparity(num_disparities=32, strips=1)).any()
 
 
@@ -120,3 +124,65 @@ def test_bad_strip_counts_are_refused_by_name(value: object) -> None:
 def test_strips_are_refused_where_opencv_runs_its_own_stripes(params: dict, what: str) -> None:
     with pytest.raises(ValidationError, match=f"must be 'auto' or 1 for {what}"):
         MatcherParams(**{**params, "strips": 2})
+
+
+# --- the strip pool's lifetime ---------------------------------------------------
+
+
+def strip_threads(prefix: str) -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name.startswith(prefix + "_")]
+
+
+def wait_until(condition, timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def test_close_ends_the_strip_threads_and_refuses_more_work() -> None:
+    left, right = rectified_band()
+    m = Matcher(MatcherParams(**UAV_MATCHER, strips=3))
+    m.compute_band(left, right, 0, left.shape[1])
+    assert strip_threads(m.thread_name_prefix), "three strips run on pool threads"
+    m.close()
+    assert strip_threads(m.thread_name_prefix) == []
+    with pytest.raises(RuntimeError, match="matcher is closed"):
+        m.compute_band(left, right, 0, left.shape[1])
+    m.close()  # twice is fine
+
+
+def test_each_matcher_has_its_own_pool() -> None:
+    left, right = rectified_band()
+    with Matcher(MatcherParams(**UAV_MATCHER, strips=2)) as a:
+        with Matcher(MatcherParams(**UAV_MATCHER, strips=2)) as b:
+            a.compute_band(left, right, 0, left.shape[1])
+            b.compute_band(left, right, 0, left.shape[1])
+            assert a.thread_name_prefix != b.thread_name_prefix
+        assert strip_threads(b.thread_name_prefix) == []
+        assert strip_threads(a.thread_name_prefix)  # closing b left a's alone
+
+
+def test_a_dropped_matcher_shuts_its_pool_down() -> None:
+    left, right = rectified_band()
+    m = Matcher(MatcherParams(**UAV_MATCHER, strips=2))
+    m.compute_band(left, right, 0, left.shape[1])
+    prefix = m.thread_name_prefix
+    assert strip_threads(prefix)
+    del m
+    gc.collect()
+    assert wait_until(lambda: not strip_threads(prefix)), "the finalizer left threads"
+
+
+def test_a_closed_pipeline_leaves_no_threads() -> None:
+    scene = Rendered(SimConfig())
+    pair = scene.pair(0.0)
+    with Pipeline(scene.calib, MatcherParams(**UAV_MATCHER, strips=2), ROI) as pipe:
+        pipe.process(*pair)
+        prefix = pipe.matcher.thread_name_prefix
+        assert strip_threads(prefix)
+    assert pipe.matcher.closed and strip_threads(prefix) == []
+    with pytest.raises(RuntimeError, match="matcher is closed"):
+        pipe.process(*pair)

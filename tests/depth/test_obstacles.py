@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import socket
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -298,10 +297,10 @@ def test_udp_datagram_fields(receiver: socket.socket) -> None:
     far = obstacle(1.0, 0.5, 6.0, id=4, elevation_deg=math.nan)
     near = obstacle(-0.5, -0.2, 2.0, id=7)
     with UdpNotifier("127.0.0.1", receiver.getsockname()[1]) as notifier:
+        # never waits on the network: the socket cannot block (a full buffer is
+        # a drop, tested below)
         assert notifier._sock is not None and notifier._sock.getblocking() is False
-        t = time.perf_counter()
         assert notifier.send("rig_a", 1_700_000_000_123_456_789, [far, near]) is True
-        assert time.perf_counter() - t < 1.0  # returns; never waits on the network
         msg = json.loads(receiver.recv(65536))
         assert notifier.sent == 1 and notifier.dropped == 0
     assert msg["rig"] == "rig_a"
@@ -338,30 +337,66 @@ def test_udp_truncates_the_farthest(receiver: socket.socket) -> None:
     assert kept == list(range(len(kept)))  # the nearest ones, in order
 
 
-def test_udp_never_raises() -> None:
+def received(sock: socket.socket) -> list[dict]:
+    """Every datagram waiting on ``sock`` (loopback delivers during ``sendto``)."""
+    out = []
+    sock.setblocking(False)
+    try:
+        while True:
+            out.append(json.loads(sock.recv(65536)))
+    except BlockingIOError:
+        pass
+    finally:
+        sock.settimeout(2.0)
+    return out
+
+
+def test_udp_every_send_arrives_once_in_order(receiver: socket.socket) -> None:
+    with UdpNotifier("127.0.0.1", receiver.getsockname()[1]) as notifier:
+        for k in range(3):
+            assert notifier.send("r", k, [obstacle(0, 0, 2 + k, id=k + 1)]) is True
+        assert (notifier.sent, notifier.dropped, dict(notifier.drop_reasons)) == (3, 0, {})
+    msgs = received(receiver)
+    assert [m["stamp"]["nanosec"] for m in msgs] == [0, 1, 2]
+    assert [m["obstacles"][0]["id"] for m in msgs] == [1, 2, 3]
+
+
+def test_udp_nobody_listening_is_sent_not_raised() -> None:
+    """Unconnected UDP: the kernel takes the datagram and no error comes back."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # closed once the block ends
-    notifier = UdpNotifier("127.0.0.1", port)
-    for _ in range(3):
-        notifier.send("r", 0, [obstacle(0, 0, 2)])  # nobody listens: must not raise
-    assert notifier.sent + notifier.dropped == 3
+    with UdpNotifier("127.0.0.1", port) as notifier:
+        for _ in range(3):
+            assert notifier.send("r", 0, [obstacle(0, 0, 2)]) is True
+        assert (notifier.sent, notifier.dropped) == (3, 0)
 
+
+def test_udp_drops_are_counted_with_their_reason(receiver: socket.socket) -> None:
     class Full:
+        def __init__(self) -> None:
+            self.tried: list[bytes] = []
+
         def sendto(self, data: bytes, addr: object) -> int:
+            self.tried.append(data)
             raise BlockingIOError("send buffer full")
 
         def close(self) -> None:
             pass
 
-    notifier._sock = Full()  # type: ignore[assignment]
-    before = notifier.dropped
-    assert notifier.send("r", 0, []) is False
-    assert notifier.dropped == before + 1
+    notifier = UdpNotifier("127.0.0.1", receiver.getsockname()[1])
+    assert notifier.send("r", 1, []) is True
+    full = Full()
+    real, notifier._sock = notifier._sock, full  # type: ignore[assignment]
+    assert notifier.send("r", 2, [obstacle(0, 0, 2)]) is False  # never raised
+    assert len(full.tried) == 1 and json.loads(full.tried[0])["stamp"]["nanosec"] == 2
+    notifier._sock = real
     notifier.close()
-    assert notifier.send("r", 0, []) is False  # closed: counted, not raised
-    assert notifier.dropped == before + 2
+    assert notifier.send("r", 3, []) is False  # closed: counted, not raised
     notifier.close()  # twice is fine
+    assert (notifier.sent, notifier.dropped) == (1, 2)
+    assert notifier.drop_reasons == {"BlockingIOError": 1, "closed": 1}
+    assert [m["stamp"]["nanosec"] for m in received(receiver)] == [1]  # only the one sent
 
 
 def test_flat_cloud_feeds_find_obstacles_deterministically() -> None:
