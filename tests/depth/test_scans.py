@@ -7,9 +7,10 @@ import math
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 from rigsync.depth.depth import clamp_range, disparity_to_depth, to_millimetres
 from rigsync.depth.params import ScanParams
-from rigsync.depth.scans import horizontal_scan, reduce_band, vertical_scan
+from rigsync.depth.scans import LaserScanMessage, horizontal_scan, reduce_band, vertical_scan
 
 W, H, F = 752, 480, 417.6
 CX, CY = (W - 1) / 2, (H - 1) / 2
@@ -123,3 +124,22 @@ def test_depth_conversions() -> None:
     assert clamped[0, 0] == pytest.approx(4.0) and np.isnan(clamped[0, 4])
     mm = to_millimetres(np.array([[4.0, np.nan, 70.0, 0.0001]], dtype=np.float32))
     assert mm.dtype == np.uint16 and mm.tolist() == [[4000, 0, 0, 0]]
+
+
+def test_the_message_model_is_the_json_form() -> None:
+    depth = plane_depth(10.0)
+    depth[:, :100] = np.nan  # invalid
+    depth[:, 600:] = 50.0  # beyond range
+    scan = horizontal_scan(depth, F, CX, ROI, params(), 1_700_000_000_000_000_001, "rig_h")
+    d = scan.to_dict()
+    msg = LaserScanMessage.model_validate(d)
+    assert msg.model_dump() == d  # every key of to_dict is a field, and nothing else
+    assert scan.to_message() == msg
+    assert msg.header.stamp.nanosec == 1 and msg.header.frame_id == "rig_h"
+    assert None in msg.ranges and any(isinstance(r, float) for r in msg.ranges)
+    schema = LaserScanMessage.model_json_schema()
+    assert set(schema["required"]) == set(d)
+    with pytest.raises(ValidationError, match="nanosec"):
+        LaserScanMessage.model_validate(
+            {**d, "header": {**d["header"], "stamp": {"sec": 0, "nanosec": -1}}}
+        )
