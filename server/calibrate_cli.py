@@ -1,10 +1,11 @@
-"""``rigsync calibrate``, ``convert-calib`` and ``fit-range``: calibration from the
-command line, from image files or from a running rig."""
+"""``rigsync calibrate``, ``autorect``, ``convert-calib``, ``fit-range`` and
+``calibration export``: calibration from the command line, from image files or
+from a running rig. Options are parsed and results printed here; the work is
+in ``rigsync.calibration``."""
 
 from __future__ import annotations
 
 import glob
-import json
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -19,20 +20,29 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from rigsync.calibration.autorect import correct_rotation
 from rigsync.calibration.board import BoardSpec, Detection, detect
+from rigsync.calibration.guide import Coverage
 from rigsync.calibration.io import atomic_write_bytes, load_any, save_as, save_calibration
 from rigsync.calibration.model import StereoCalibration
 from rigsync.calibration.range_curve import fit_range_curve, read_points_csv, save_range_curve
-from rigsync.calibration.rectify import Rectifier
+from rigsync.calibration.review import compare, preview_image
 from rigsync.calibration.stereo import CalibrationReport, ViewPair
 from rigsync.calibration.stereo import calibrate as run_calibration
 
-from .console import fail, line, warn
+from .console import fail, line, print_json, warn
+from .files import ImageReadError, read_image
 
 err = Console(stderr=True)  # progress bars only: never user text
 
 
 class DistortionModel(StrEnum):
+    """``auto`` chooses by leave-one-view-out error; the others force a model,
+    from the most constrained to the rational one."""
+
+    auto = "auto"
+    constrained_same_focal = "constrained_same_focal"
+    constrained = "constrained"
     plumb_bob = "plumb_bob"
     rational = "rational"
 
@@ -57,16 +67,21 @@ def _detect_pairs(
     """Detect the board in every pair (in parallel: OpenCV releases the GIL)."""
     size: tuple[int, int] | None = None
 
+    def read(path: str) -> tuple[np.ndarray | None, Detection | None]:
+        try:
+            return read_image(path), None
+        except ImageReadError as exc:
+            return None, Detection(False, None, str(exc).removeprefix(f"{path}: "))
+
     def one(i: int) -> tuple[int, np.ndarray | None, np.ndarray | None, Detection, Detection]:
-        left = cv2.imread(lefts[i], cv2.IMREAD_GRAYSCALE)
-        right = cv2.imread(rights[i], cv2.IMREAD_GRAYSCALE)
-        missing = Detection(False, None, "cannot read image")
+        left, left_err = read(lefts[i])
+        right, right_err = read(rights[i])
         return (
             i,
             left,
             right,
-            detect(left, board) if left is not None else missing,
-            detect(right, board) if right is not None else missing,
+            left_err or detect(left, board),  # type: ignore[arg-type]
+            right_err or detect(right, board),  # type: ignore[arg-type]
         )
 
     results = []
@@ -121,27 +136,6 @@ def _expand(pattern: str, option: str) -> list[str]:
 
 # -- guided capture from a running rig ---------------------------------------------------------
 
-GRID = 3
-CELL_NAMES = [
-    [f"{v}-{h}" for h in ("left", "centre", "right")] for v in ("top", "middle", "bottom")
-]
-
-
-def _signature(corners: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Where the board is, how big and how tilted: what makes views different."""
-    w, h = size
-    hull = cv2.convexHull(corners.astype(np.float32))
-    area = cv2.contourArea(hull) / (w * h)
-    x0, y0 = corners.min(axis=0)
-    x1, y1 = corners.max(axis=0)
-    aspect = (x1 - x0) / max(y1 - y0, 1.0)
-    c = corners.mean(axis=0)
-    return np.array([c[0] / w, c[1] / h, 2.0 * np.sqrt(area), 0.25 * np.log(aspect)])
-
-
-def _cell(sig: np.ndarray) -> tuple[int, int]:
-    return min(int(sig[1] * GRID), GRID - 1), min(int(sig[0] * GRID), GRID - 1)
-
 
 def guided_capture(
     url: str, rig: str, board: BoardSpec, wanted: int, timeout_s: float, quiet: bool
@@ -152,8 +146,7 @@ def guided_capture(
 
     views: list[ViewPair] = []
     images: list[tuple] = []
-    sigs: list[np.ndarray] = []
-    seen_cells: set[tuple[int, int]] = set()
+    cover: Coverage | None = None
     size: tuple[int, int] | None = None
     last_seq = None
     deadline = time.monotonic() + timeout_s
@@ -184,24 +177,13 @@ def guided_capture(
             dr = detect(right, board)
             if not dr.found:
                 continue
-            sig = _signature(dl.corners, size)
-            if sigs and min(float(np.linalg.norm(sig - s)) for s in sigs) < 0.12:
+            cover = cover or Coverage(size)
+            if not cover.add(dl.corners):
                 continue  # too like a view we have
-            sigs.append(sig)
-            seen_cells.add(_cell(sig))
             views.append(ViewPair(f"{rig}-seq{seq}", dl.corners, dr.corners))
             images.append((left, right))
             if not quiet:
-                missing = [
-                    CELL_NAMES[r][c]
-                    for r in range(GRID)
-                    for c in range(GRID)
-                    if (r, c) not in seen_cells
-                ]
-                sizes = [s[2] for s in sigs]
-                hint = "" if max(sizes) - min(sizes) > 0.25 else "; vary the distance too"
-                where = f"not yet: {', '.join(missing)}" if missing else "every region seen"
-                line(f"view {len(views)}/{wanted} (seq {seq}): {where}{hint}", err=True)
+                line(f"view {len(views)}/{wanted} (seq {seq}): {cover.hint()}", err=True)
     if size is None:
         raise fail(f"no images from rig {rig!r} at {url} within {timeout_s:g} s")
     return views, images, size
@@ -211,28 +193,11 @@ def guided_capture(
 
 
 def _preview(path: Path, calib: StereoCalibration, alpha: float, images: list[tuple]) -> None:
-    """The rectified pair side by side with horizontal lines: rows that line up
-    show at a glance."""
-    left, right = images[len(images) // 2]
-    lr, rr = Rectifier(calib, alpha).rectify(left, right)
-    canvas = cv2.cvtColor(np.hstack([lr, rr]), cv2.COLOR_GRAY2BGR)
-    for k, y in enumerate(range(12, canvas.shape[0], 24)):
-        colour = (0, 200, 0) if k % 2 else (0, 140, 255)
-        cv2.line(canvas, (0, y), (canvas.shape[1] - 1, y), colour, 1, cv2.LINE_AA)
+    canvas = preview_image(calib, alpha, *images[len(images) // 2])
     ok, buf = cv2.imencode(path.suffix or ".png", canvas)
     if not ok:
-        raise fail(f"cannot encode preview as {path.suffix!r}")
+        raise fail(f"--preview {path}: cannot encode an image as {path.suffix!r}")
     atomic_write_bytes(path, buf.tobytes())
-
-
-def compare(calib: StereoCalibration, other: StereoCalibration) -> dict[str, float]:
-    """Percent difference of each intrinsic and of the baseline: (ours - other) / other."""
-    out: dict[str, float] = {}
-    for cam, K, K_o in (("left", calib.K1, other.K1), ("right", calib.K2, other.K2)):
-        for name, (i, j) in (("fx", (0, 0)), ("fy", (1, 1)), ("cx", (0, 2)), ("cy", (1, 2))):
-            out[f"{cam}.{name}"] = 100.0 * (K[i, j] - K_o[i, j]) / K_o[i, j]
-    out["baseline"] = 100.0 * (calib.baseline_m - other.baseline_m) / other.baseline_m
-    return out
 
 
 def _table(report: CalibrationReport, output: Path, diff: dict[str, float] | None) -> None:
@@ -249,7 +214,32 @@ def _table(report: CalibrationReport, output: Path, diff: dict[str, float] | Non
     t.add_row(
         "coverage", f"left {report.coverage['left']:.0%}, right {report.coverage['right']:.0%}"
     )
+    t.add_row("lens model", report.model)
     out.print(t)
+    sel = report.model_selection
+    if sel is not None:
+        m = Table(
+            title=f"model selection: leave-one-view-out, {sel.folds} folds, {sel.seconds:.1f} s"
+        )
+        for col in ("model", "free", "RMS", "held-out row rms", "median", "p95", "reproj"):
+            m.add_column(col, justify="left" if col == "model" else "right", no_wrap=True)
+        for c in sel.candidates:
+            r = c.heldout_row_err_px
+            mark = " *" if c.name == sel.chosen else ""
+            if c.error:
+                m.add_row(c.name + mark, str(c.params), "-", escape(c.error), "", "", "")
+                continue
+            m.add_row(
+                c.name + mark,
+                str(c.params),
+                f"{c.rms:.3f}",
+                f"{r['rms']:.3f}",
+                f"{r['median']:.3f}",
+                f"{r['p95']:.3f}",
+                f"{c.heldout_reproj_px:.3f}",
+            )
+        out.print(m)
+        line(f"chosen {sel.why}")
     for w in report.warnings:
         warn(w)
     for r in report.rejected:
@@ -259,7 +249,7 @@ def _table(report: CalibrationReport, output: Path, diff: dict[str, float] | Non
         d.add_column("value")
         d.add_column("difference", justify="right")
         for k, v in diff.items():
-            d.add_row(k, f"{v:+.2f} %")
+            d.add_row(escape(k), f"{v:+.2f} %")
         out.print(d)
 
 
@@ -279,8 +269,11 @@ def calibrate(
     views: Annotated[int, typer.Option(help="Views to collect with --rig.", min=3)] = 18,
     timeout: Annotated[float, typer.Option(help="Seconds to collect views with --rig.")] = 300.0,
     model: Annotated[
-        DistortionModel, typer.Option(help="Distortion model.")
-    ] = DistortionModel.plumb_bob,
+        DistortionModel,
+        typer.Option(
+            help="Lens model: auto chooses by leave-one-view-out error; any other forces it."
+        ),
+    ] = DistortionModel.auto,
     alpha: Annotated[
         float,
         typer.Option(
@@ -343,7 +336,7 @@ def calibrate(
         doc: dict[str, Any] = {**report.as_dict(), "output": str(output)}
         if diff is not None:
             doc["compare"] = diff
-        typer.echo(json.dumps(doc))
+        print_json(doc)
     else:
         _table(report, output, diff)
 
@@ -366,7 +359,7 @@ def convert_calib(
         save_as(calib, dest, to.value)
     except ValueError as exc:
         raise fail(str(exc)) from None
-    typer.echo(f"{source} -> {dest} ({to.value})")
+    line(f"{source} -> {dest} ({to.value})")
 
 
 def fit_range(
@@ -385,16 +378,14 @@ def fit_range(
         raise fail(str(exc)) from None
     save_range_curve(output, curve)
     if as_json:
-        typer.echo(
-            json.dumps(
-                {
-                    "model": curve.model,
-                    "params": curve.params_by_name(),
-                    "rms_m": curve.rms_m,
-                    "residuals_m": list(curve.residuals_m),
-                    "output": str(output),
-                }
-            )
+        print_json(
+            {
+                "model": curve.model,
+                "params": curve.params_by_name(),
+                "rms_m": curve.rms_m,
+                "residuals_m": list(curve.residuals_m),
+                "output": str(output),
+            }
         )
         return
     t = Table(title=escape(f"{curve.model} fit -> {output}"))
@@ -403,13 +394,124 @@ def fit_range(
     for di, zi, ri in zip(d, z, curve.residuals_m, strict=True):
         t.add_row(f"{di:g}", f"{zi:.3f}", f"{zi - ri:.3f}", f"{ri:+.3f}")
     Console().print(t)
-    typer.echo(
+    line(
         ", ".join(f"{k} = {v:.6g}" for k, v in curve.params_by_name().items())
         + f"; rms {curve.rms_m:.3f} m"
     )
 
 
+def autorect(
+    calib: Annotated[Path, typer.Option(help="Calibration to correct (any format).")],
+    left: Annotated[Path, typer.Option(help="Left raw image of the rig as it is now.")],
+    right: Annotated[Path, typer.Option(help="Right raw image, taken with the left one.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Corrected calibration to write.")],
+    to: Annotated[CalibFormat, typer.Option(help="Format to write.")] = CalibFormat.rigsync,
+    alpha: Annotated[
+        float, typer.Option(help="stereoRectify alpha of the rig.", min=0.0, max=1.0)
+    ] = 0.0,
+    max_angle: Annotated[
+        float, typer.Option("--max-angle", help="Largest correction in degrees.", min=0.01)
+    ] = 3.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Re-rectify a calibration from one pair of the scene: the right camera's
+    rotation is refitted so feature matches fall on the same rows again."""
+    images = []
+    for name, path in (("--left", left), ("--right", right)):
+        try:
+            images.append(read_image(path))
+        except ImageReadError as exc:
+            raise fail(f"{name} {exc}") from None
+    size = (images[0].shape[1], images[0].shape[0])
+    if images[1].shape != images[0].shape:
+        raise fail(
+            f"--right is {images[1].shape[1]}x{images[1].shape[0]} "
+            f"but --left is {size[0]}x{size[1]}"
+        )
+    try:
+        original = load_any(calib, image_size=size)
+    except ValueError as exc:
+        raise fail(f"--calib {exc}") from None
+    try:
+        corrected, before, after = correct_rotation(
+            original, images[0], images[1], alpha=alpha, max_angle_deg=max_angle
+        )
+    except ValueError as exc:
+        raise fail(str(exc)) from None
+    try:
+        written = save_as(corrected, output, to.value)
+    except (OSError, ValueError) as exc:
+        raise fail(f"--output {output}: {exc}") from None
+    angles = corrected.meta.get("autorect_deg")
+    if as_json:
+        print_json(
+            {
+                "before": before.as_dict(),
+                "after": after.as_dict(),
+                "rotation_deg": angles,
+                "output": [str(p) for p in written],
+            }
+        )
+        return
+    line(
+        f"row error median {before.error_px:.3f} px -> {after.error_px:.3f} px "
+        f"(p95 {before.p95_px:.3f} -> {after.p95_px:.3f}, {after.inliers} matches); "
+        f"right camera turned by {angles} deg"
+    )
+    line(f"wrote {', '.join(str(p) for p in written)}")
+
+
+calibration_app = typer.Typer(
+    help="Calibrations a rig uses.", no_args_is_help=True, add_completion=False
+)
+
+
+@calibration_app.command("export")
+def export(
+    rig: Annotated[str, typer.Option(help="Rig name: 'sim' is the built-in sim rig.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Where to write it.")],
+    config: Annotated[
+        Path | None, typer.Option(help="Rig config holding --rig (default: the built-in one).")
+    ] = None,
+    to: Annotated[CalibFormat, typer.Option(help="Format to write.")] = CalibFormat.rigsync,
+) -> None:
+    """Write the calibration a rig uses: its calibration file, or for a sim rig
+    without one the exact geometry of its simulated cameras."""
+    from rigsync.drivers.sim import stereo_geometry
+
+    from .config import ConfigError, default_config, load_config
+
+    try:
+        cfg = load_config(config) if config is not None else default_config()
+    except ConfigError as exc:
+        for issue in exc.issues:
+            line(issue.format(exc.filename), err=True)
+        raise typer.Exit(2) from None
+    rigs = {r.name: r for r in cfg.rigs}
+    if rig not in rigs:
+        where = f"in {config}" if config is not None else "built in (use --config)"
+        raise fail(f"--rig {rig!r}: no such rig {where}; rigs: {', '.join(rigs)}")
+    chosen = rigs[rig]
+    try:
+        if chosen.calibration is not None:
+            calib = load_any(chosen.calibration, image_size=chosen.image_size)
+        elif chosen.kind == "sim":
+            geometry = stereo_geometry(chosen.sim, *chosen.image_size)  # type: ignore[union-attr]
+            calib = StereoCalibration.of_geometry(geometry, source="exact (simulated rig)")
+        else:
+            raise fail(f"--rig {rig!r}: a {chosen.kind} rig without a calibration file")
+    except ValueError as exc:
+        raise fail(str(exc)) from None
+    try:
+        written = save_as(calib, output, to.value)
+    except (OSError, ValueError) as exc:
+        raise fail(f"--output {output}: {exc}") from None
+    line(f"rig {rig} -> {', '.join(str(p) for p in written)} ({to.value})")
+
+
 def register(app: typer.Typer) -> None:
     app.command("calibrate")(calibrate)
+    app.command("autorect")(autorect)
     app.command("convert-calib")(convert_calib)
     app.command("fit-range")(fit_range)
+    app.add_typer(calibration_app, name="calibration")
