@@ -7,7 +7,9 @@ configurations, and the threaded rig's sustained throughput.
    machine state; per-stage medians and the ratio, beside the figure the
    source reported for that configuration.
    Variants: the default (left edge recovered, rows matched in strips on all
-   cores), the left edge left blind, and one strip (one OpenCV call).
+   cores, texture and blindness checks on), the left edge left blind, one
+   strip (one OpenCV call), and the texture checks off (what the local
+   contrast of both views costs).
 2. ``rig``: the simulated UAV rig through the real runtime (capture, pairing
    and processing threads) for ``--rig-seconds`` in each ``--rig-modes``
    WORKERSxSTRIPS: pairs matched at once, and strips per pair (2x1 is the
@@ -15,6 +17,8 @@ configurations, and the threaded rig's sustained throughput.
    trigger -> scans latency.
 3. ``adaptive_range``: the approaching box through a fixed and an adaptive
    disparity range, frame by frame: the match stage's speed-up.
+4. ``clustering``: the depth-adaptive DBSCAN on a full 752x240 frame's cloud
+   (a wall, a block and a post; 30k points): best of a few runs.
 
 Prints one JSON object.
 """
@@ -33,9 +37,10 @@ import cv2
 import numpy as np
 from rigsync.calibration.model import StereoCalibration
 from rigsync.calibration.range_curve import fit_range_curve
+from rigsync.depth.cloud import cluster_depth_adaptive, flat_cloud
 from rigsync.depth.matcher import Matcher, create_matcher
 from rigsync.depth.panoramic import PanoramicPipeline, rotate_in
-from rigsync.depth.params import PANORAMIC_MATCHER, UAV_MATCHER, ZED_MATCHER, MatcherParams
+from rigsync.depth.params import MatcherParams, matcher_defaults
 from rigsync.depth.pipeline import Pipeline
 from rigsync.drivers.sim import (
     EquirectCamera,
@@ -47,6 +52,12 @@ from rigsync.drivers.sim import (
 )
 from rigsync.server.config import SimRig
 from rigsync.server.manager import ManagedRig
+
+UAV_MATCHER = matcher_defaults("ueye_pair")
+ZED_MATCHER = matcher_defaults("zed")
+PANORAMIC_MATCHER = matcher_defaults("panoramic_pair")
+# the texture and blindness checks off (depth.texture)
+NO_TEXTURE_CHECKS = {"min_contrast": 0.0, "blind_contrast": 0.0, "blind_valid_fraction": 0.0}
 
 
 def render_pair(cfg: SimConfig, width: int, height: int, supersample: int = 1, times=(0.0,)):
@@ -95,6 +106,8 @@ def adaptive_range() -> dict[str, object]:
             total[k].append(res.timings_ms["total"])
             if k == "adaptive":
                 ranges.append(res.num_disparities)
+    for pipe in pipes.values():
+        pipe.close()
     return {
         "frames": len(pairs),
         "num_disparities": {"mean": round(float(np.mean(ranges)), 1), "min": min(ranges)},
@@ -131,8 +144,10 @@ def stereo_config(
         "default": {},
         "left_edge_none": {"left_edge": "none"},
     }
-    if Matcher(MatcherParams(**matcher)).strips > 1:
-        variants["one_strip"] = {"strips": 1}
+    with Matcher(MatcherParams(**matcher)) as probe:
+        if probe.strips > 1:
+            variants["one_strip"] = {"strips": 1}
+    variants["texture_checks_off"] = NO_TEXTURE_CHECKS
     pipes = {
         k: Pipeline(calib, MatcherParams(**{**matcher, **v}), roi) for k, v in variants.items()
     }
@@ -174,7 +189,14 @@ def panoramic_config(iterations: int) -> dict[str, object]:
     }
     a, b = rotate_in(images[0]), rotate_in(images[1])
     bare = create_matcher(MatcherParams(**PANORAMIC_MATCHER))
-    variants: dict[str, dict[str, object]] = {"default": {}, "one_strip": {"strips": 1}}
+    pipes["texture_checks_off"] = PanoramicPipeline(
+        curve, MatcherParams(**PANORAMIC_MATCHER, **NO_TEXTURE_CHECKS), vfov_deg=60.0
+    )
+    variants: dict[str, dict[str, object]] = {
+        "default": {},
+        "one_strip": {"strips": 1},
+        "texture_checks_off": NO_TEXTURE_CHECKS,
+    }
     return {
         "config": "panoramic 1920x320 equirectangular, rotated, SGBM full DP -39+96 block 5",
         **compare(lambda: bare.compute(a, b), pipes, variants, tuple(images), iterations),
@@ -217,7 +239,30 @@ def compare(
             ),
             "fps": round(1000 / total, 2),
         }
+        pipe.close()
     return out
+
+
+def clustering(runs: int) -> dict[str, object]:
+    """The depth-adaptive DBSCAN on a full frame's cloud: a wall at 12 m, a
+    block at 3 m and a post at 1.6 m filling 752x240, 1/6 of it clustered."""
+    w, h, f = 752, 240, 417.6
+    cx, cy = (w - 1) / 2, (h - 1) / 2
+    depth = np.full((h, w), 12.0, dtype=np.float32)
+    for (x0, x1), (y0, y1), z in (((-2.0, 0.5), (-0.4, 0.4), 3.0), ((0.3, 0.5), (-0.5, 0.5), 1.6)):
+        u0, u1 = (round(cx + f * v / z) for v in (x0, x1))
+        v0, v1 = (round(cy + f * v / z) for v in (y0, y1))
+        depth[v0:v1, u0:u1] = z
+    rng = np.random.default_rng(1)
+    depth += (0.0005 * depth**2 * rng.standard_normal(depth.shape)).astype(np.float32)
+    pts = flat_cloud(depth, f, f, cx, cy, fraction=1 / 6)
+    times, clusters = [], 0
+    for _ in range(max(1, runs)):
+        t0 = time.perf_counter()
+        labels = cluster_depth_adaptive(pts)
+        times.append((time.perf_counter() - t0) * 1e3)
+        clusters = int(labels.max()) + 1
+    return {"points": len(pts), "clusters": clusters, "best_ms": round(min(times), 1)}
 
 
 def rig_run(seconds: float, workers: int, strips: int) -> dict[str, object]:
@@ -227,19 +272,37 @@ def rig_run(seconds: float, workers: int, strips: int) -> dict[str, object]:
     assert rig.runtime is not None
     time.sleep(3.0)  # past start-up
     rt = rig.runtime
-    pairs0, proc0, drops0 = rt.pairer.stats.pairs, rt.counters.processed, rt.counters.pipeline_drops
+
+    def counts() -> dict[str, int]:
+        c = rt.counters
+        return {
+            "pairs": rt.pairer.stats.pairs,
+            "processed": c.processed,
+            "pipeline_drops": c.pipeline_drops,
+            "process_errors": c.process_errors,
+            "publish_errors": c.publish_errors,
+        }
+
+    before = counts()
     rig._latency_ms.clear()
     t0 = time.monotonic()
     time.sleep(seconds)
     elapsed = time.monotonic() - t0
+    delta = {k: v - before[k] for k, v in counts().items()}
     out = {
         "workers": workers,
         "strips": strips,
         "seconds": round(elapsed, 1),
         "trigger_hz": rt.trigger.rate_hz,
-        "pairs_per_s": round((rt.pairer.stats.pairs - pairs0) / elapsed, 2),
-        "processed_per_s": round((rt.counters.processed - proc0) / elapsed, 2),
-        "pipeline_drops": rt.counters.pipeline_drops - drops0,
+        "pairs_per_s": round(delta["pairs"] / elapsed, 2),
+        "processed_per_s": round(delta["processed"] / elapsed, 2),
+        # every pair made in the window is processed, dropped, failed or still
+        # in flight at either end of it: at most the pair queue (2 per worker),
+        # one in each worker, a finished one per other worker waiting to be
+        # published in order, and one between the pairer and the queue
+        "counts": delta,
+        "in_flight_max": 4 * workers + 1,
+        "pipeline_drops": delta["pipeline_drops"],
         "frame_queue_drops": rt.counters.queue_drops,
         "latency_trigger_to_scans_ms": {
             k: (round(v, 1) if v is not None else None) for k, v in rig.latency_summary().items()
@@ -312,6 +375,8 @@ def main() -> None:
     }
     if not args.quick and not args.no_configs:
         report["adaptive_range"] = adaptive_range()
+    if not args.no_configs:
+        report["clustering"] = clustering(max(3, n // 20))
     if args.rig_seconds > 0:
         modes = [tuple(int(v) for v in m.split("x")) for m in args.rig_modes]
         report["rig"] = [rig_run(args.rig_seconds, w, s) for w, s in modes]

@@ -280,17 +280,21 @@ class Pipeline:
 
 def match_checked(
     matcher: Matcher, left: np.ndarray, right: np.ndarray, x0: int, x1: int
-) -> tuple[np.ndarray, str | None, tuple[float, float]]:
+) -> tuple[np.ndarray, str | None, tuple[float, float] | None]:
     """``matcher.compute_band`` with the blindness check: (disparity, the
     reason the pair is blind or None, each view's mean local contrast over
-    columns ``[x0, x1)``). A blind pair's disparity is all NaN, so nothing
-    downstream (depth, scans, cloud, obstacles) can take it for a surface."""
-    lc = matcher.contrast(left[:, x0:x1])
-    rc = matcher.contrast(right[:, x0:x1])
-    contrast = (view_contrast(lc), view_contrast(rc))
+    columns ``[x0, x1)``, None when the checks are off). A blind pair's
+    disparity is all NaN, so nothing downstream (depth, scans, cloud,
+    obstacles) can take it for a surface."""
+    p = matcher.params
+    lc = contrast = None
+    if p.min_contrast > 0 or p.blind_contrast > 0:
+        lc = matcher.contrast(left[:, x0:x1])
+        rc = matcher.contrast(right[:, x0:x1])
+        contrast = (view_contrast(lc), view_contrast(rc))
     band = matcher.compute_band(left, right, x0, x1, contrast=lc)
     valid = float(np.count_nonzero(band == band)) / max(band.size, 1)  # NaN != NaN
-    blind = blind_reason(*contrast, valid, matcher.params)
+    blind = blind_reason(contrast, valid, p)
     if blind is not None:
         band[...] = np.nan
     return band, blind, contrast

@@ -59,12 +59,13 @@ def mask_untextured(disparity: np.ndarray, contrast: np.ndarray, threshold: floa
 
 
 def blind_reason(
-    contrast_left: float, contrast_right: float, valid_fraction: float, p: MatcherParams
+    contrast: tuple[float, float] | None, valid_fraction: float, p: MatcherParams
 ) -> str | None:
     """Why a pair carries no information (None when it does): a view whose
-    mean local contrast is below ``p.blind_contrast``, or a share of matched
-    pixels below ``p.blind_valid_fraction``; the first that applies."""
-    for side, c in (("left", contrast_left), ("right", contrast_right)):
+    mean local contrast (``contrast``: left, right; None when not measured)
+    is below ``p.blind_contrast``, or a share of matched pixels below
+    ``p.blind_valid_fraction``; the first that applies."""
+    for side, c in zip(("left", "right"), contrast or (), strict=False):
         if c < p.blind_contrast:
             return f"{side} view uniform (contrast {c:.1f} < {p.blind_contrast:g})"
     if valid_fraction < p.blind_valid_fraction:

@@ -4,9 +4,12 @@ timings are measured by running them, not here)."""
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,20 +26,49 @@ def run(script: str, *args: str) -> dict:
     return json.loads(out.stdout)
 
 
+def positive(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+
+
 def test_pipeline_benchmark_reports_every_variant_and_the_rig_run() -> None:
     report = run(
         "pipeline.py", "--quick", "--iterations", "2", "--rig-seconds", "1", "--rig-modes", "2x1"
     )
+    assert set(report) == {"machine", "configs", "clustering", "rig"}
     (uav,) = report["configs"]
-    assert uav["bare_opencv_ms"] > 0
-    for variant in ("default", "left_edge_none", "one_strip"):
+    assert positive(uav["bare_opencv_ms"])
+    variants = {"default", "left_edge_none", "one_strip", "texture_checks_off"}
+    assert {k for k in uav if k.startswith("pipeline_")} == {f"pipeline_{v}" for v in variants}
+    for variant in variants:
         entry = uav[f"pipeline_{variant}"]
-        assert entry["ratio_to_bare"] > 0
-        assert set(entry["stages_ms"]) == {"rectify", "match", "depth", "scans", "total"}
+        assert positive(entry["ratio_to_bare"]) and positive(entry["total_ms"])
+        assert positive(entry["fps"])
+        stages = entry["stages_ms"]
+        assert set(stages) == {"rectify", "match", "depth", "scans", "total"}
+        assert all(positive(v) for v in stages.values())
+        # medians: each stage is part of every pair's total, so its median is too
+        assert all(v <= stages["total"] for v in stages.values())
     assert uav["pipeline_one_strip"]["strips"] == 1
+    assert uav["pipeline_texture_checks_off"]["changes"]["min_contrast"] == 0
+    clusters = report["clustering"]
+    assert (clusters["clusters"], positive(clusters["best_ms"])) == (3, True)
+    assert clusters["points"] == pytest.approx(30_000, rel=0.01)
     (rig,) = report["rig"]
     assert (rig["workers"], rig["strips"]) == (2, 1)
-    assert rig["processed_per_s"] > 0 and rig["pipeline_drops"] >= 0
+    assert positive(rig["processed_per_s"]) and positive(rig["pairs_per_s"])
+    counts = rig["counts"]
+    assert all(isinstance(v, int) and v >= 0 for v in counts.values())
+    assert rig["pipeline_drops"] == counts["pipeline_drops"]
+    # every pair of the window is processed, dropped or failed, but for the few
+    # in flight at its two ends: a drop counted twice or not at all shows here
+    accounted = (
+        counts["processed"]
+        + counts["pipeline_drops"]
+        + counts["process_errors"]
+        + counts["publish_errors"]
+    )
+    assert counts["processed"] > 0
+    assert abs(counts["pairs"] - accounted) <= rig["in_flight_max"]
 
 
 def test_calibration_benchmark_compares_with_opencv_and_the_truth() -> None:
