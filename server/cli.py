@@ -12,7 +12,7 @@ from rigsync.drivers.version import version as _version
 
 from . import calibrate_cli, depth_cli
 from .config import ConfigError, ConfigFile, RigConfig, load_config
-from .console import fail, line
+from .console import fail, fail_lines, line
 
 app = typer.Typer(
     name="rigsync",
@@ -33,9 +33,7 @@ def _load_or_exit(path: Path) -> ConfigFile:
     try:
         return load_config(path)
     except ConfigError as exc:
-        for issue in exc.issues:
-            line(issue.format(exc.filename), err=True)
-        raise typer.Exit(2) from None
+        raise fail_lines([issue.format(exc.filename) for issue in exc.issues]) from None
 
 
 def _describe(rig: RigConfig) -> str:

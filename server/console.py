@@ -21,6 +21,14 @@ def fail(message: str) -> typer.Exit:
     return typer.Exit(2)
 
 
+def fail_lines(lines: list[str]) -> typer.Exit:
+    """Several problems, one per line as they are (``FILE:LINE: path: message``);
+    ``raise fail_lines(...)`` exits with status 2."""
+    for text in lines:
+        typer.echo(text, err=True)
+    return typer.Exit(2)
+
+
 def warn(message: str) -> None:
     typer.echo(f"warning: {message}", err=True)
 

@@ -15,7 +15,8 @@ from rigsync.depth.depth import to_millimetres
 from rigsync.depth.obstacles import hint_for
 from rigsync.depth.pipeline import Pipeline, nearest
 
-from .console import fail, line, print_json
+from .config import ConfigError, load_config
+from .console import fail, fail_lines, line, print_json
 from .files import ImageReadError, read_image
 
 
@@ -58,6 +59,19 @@ def check_out_folder(out: Path) -> None:
         raise fail(f"--out {out}: {parent} is a file, expected a folder")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise fail(f"--out {out}: {parent} is not writable, expected a folder it can write to")
+
+
+def _check_config(path: Path, rig: str | None) -> None:
+    """``--config`` is held to the rules ``rigsync check-config`` and ``serve`` apply,
+    and ``--rig`` must name one of its rigs (or be left out when it has one)."""
+    try:
+        names = [r.name for r in load_config(path).rigs]
+    except ConfigError as exc:
+        raise fail_lines([issue.format(exc.filename) for issue in exc.issues]) from None
+    if rig is None and len(names) > 1:
+        raise fail(f"--config {path} has rigs {', '.join(names)}: name one with --rig")
+    if rig is not None and rig not in names:
+        raise fail(f"--rig {rig!r}: not in --config {path}, expected one of {', '.join(names)}")
 
 
 def _make_out_folder(out: Path) -> None:
@@ -111,6 +125,8 @@ def depth(
     disparity.png (JET) and .npy, depth.png (16-bit mm) and .npy (float32 m),
     scans.json and obstacles.json into --out."""
     check_out_folder(out)
+    if config is not None:
+        _check_config(config, rig)
     images = []
     for name, path in (("--left", left), ("--right", right)):
         try:

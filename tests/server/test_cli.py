@@ -403,3 +403,29 @@ def test_depth_outputs_have_the_mode_a_plain_open_would(
     assert stat.S_IMODE(control.stat().st_mode) == mode  # what open() gives under this umask
     modes = {p.name: oct(stat.S_IMODE(p.stat().st_mode)) for p in out.iterdir()}
     assert modes == {name: oct(mode) for name in OUTPUTS}
+
+
+def test_depth_holds_its_config_to_the_rig_config_rules(
+    sim_pair: Path, tmp_path: Path, no_compute: list[object]
+) -> None:
+    config = tmp_path / "rig.yaml"
+    config.write_text('rigs:\n  - name: a\n    kind: sim\n    scan: {range_max: "20"}\n')
+    out = tmp_path / "out"
+    result = runner.invoke(app, depth_args(sim_pair, out, "--config", str(config)))
+    assert result.exit_code == 2
+    assert stderr_lines(result) == [
+        f"{config}:4: rigs[0].scan.range_max: must be a number, got '20'"
+    ]
+    config.write_text("rigs:\n  - name: a\n    kind: sim\n  - name: b\n    kind: sim\n")
+    result = runner.invoke(app, depth_args(sim_pair, out, "--config", str(config), "--rig", "c"))
+    assert result.exit_code == 2
+    assert stderr_lines(result) == [
+        f"error: --rig 'c': not in --config {config}, expected one of a, b"
+    ]
+    result = runner.invoke(app, depth_args(sim_pair, out, "--config", str(config)))
+    assert stderr_lines(result) == [f"error: --config {config} has rigs a, b: name one with --rig"]
+    assert no_compute == [] and not out.exists()
+    # the control: the same config with a rig named is taken
+    result = runner.invoke(app, depth_args(sim_pair, out, "--config", str(config), "--rig", "b"))
+    assert result.exit_code == 0, result.output
+    assert len(no_compute) == 1
