@@ -359,6 +359,10 @@ _EXPECTED = {  # strict types, worded for a YAML file
     "int_from_float": "a whole number",
     "float_type": "a number",
     "bool_type": "true or false",
+    "model_type": "a mapping",
+    "dict_type": "a mapping",
+    "list_type": "a list",
+    "tuple_type": "a list",
 }
 
 

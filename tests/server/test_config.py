@@ -464,3 +464,15 @@ def test_a_newline_in_a_key_stays_on_one_line(tmp_path: Path) -> None:
     path = write(tmp_path, 'matcher: {"block\\nsize": 5}')
     (text,) = issues(path)
     assert "\n" not in text and text.startswith("rig.yaml:4: rigs[0].matcher.block\\nsize: unknown")
+
+
+def test_shapes_are_named_as_yaml_names_them(tmp_path: Path) -> None:
+    top = tmp_path / "top.yaml"
+    top.write_text("hello\n")
+    assert issues(top) == ["top.yaml:1: must be a mapping, got 'hello'"]
+    path = write(tmp_path, "roi: 5\nscan: 3\nsim: {distortion: {a: 1}}")
+    assert issues(path) == [
+        "rig.yaml:4: rigs[0].roi: must be a list, got 5",
+        "rig.yaml:5: rigs[0].scan: must be a mapping, got 3",
+        "rig.yaml:6: rigs[0].sim.distortion: must be a list, got {'a': 1}",
+    ]
