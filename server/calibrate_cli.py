@@ -128,7 +128,13 @@ def _detect_pairs(
 
 
 def _expand(pattern: str, option: str) -> list[str]:
-    files = sorted(glob.glob(os.path.expanduser(pattern)))
+    """Files matching a glob; a folder whose name holds glob characters (``[x]``)
+    is taken literally when the pattern as a whole matches nothing."""
+    expanded = os.path.expanduser(pattern)
+    files = sorted(glob.glob(expanded))
+    if not files:
+        folder, name = os.path.split(expanded)
+        files = sorted(glob.glob(os.path.join(glob.escape(folder), name)))
     if not files:
         raise fail(f"{option} {pattern!r} matches no files")
     return files

@@ -95,6 +95,10 @@ def test_calibrate_from_files_json(board_images: Path, tmp_path: Path) -> None:
     assert set(doc["coverage"]) == {"left", "right"}
     assert doc["image_size"] == [W, H]
     assert len(doc["per_view"]) == doc["pairs_used"]
+    selection = doc["model_selection"]  # --model auto is the default
+    assert doc["model"] == selection["chosen"]
+    assert {c["model"] for c in selection["candidates"]} >= {"constrained", "plumb_bob"}
+    assert selection["chosen"] in selection["why"]
     for key, diff in doc["compare"].items():
         assert abs(diff) < 0.5, key
     calib = load_calibration(out)
@@ -103,30 +107,62 @@ def test_calibrate_from_files_json(board_images: Path, tmp_path: Path) -> None:
     assert img.shape == (H, 2 * W, 3)
 
 
-def test_calibrate_table_and_errors(board_images: Path, tmp_path: Path) -> None:
-    args = calibrate_args(board_images, tmp_path / "c.yaml")
-    result = runner.invoke(app, args)
-    assert result.exit_code == 0
+def long_folder(tmp_path: Path) -> Path:
+    """A folder whose path is over 150 characters, [bold] in it as rich markup would read it."""
+    folder = tmp_path / ("[bold]deep-" * 8) / ("x" * 60)
+    folder.mkdir(parents=True)
+    assert len(str(folder)) > 150
+    return folder
+
+
+NARROW = {"COLUMNS": "40"}
+
+
+def test_calibrate_table(board_images: Path, tmp_path: Path) -> None:
+    result = runner.invoke(app, calibrate_args(board_images, tmp_path / "c.yaml"))
+    assert result.exit_code == 0, result.output
     assert "rectified row error" in result.stdout and "pairs found / used" in result.stdout
-    bad = runner.invoke(app, [*args[:-4], "--board", "9by6", "--square", "0.06", "-o", "x.yaml"])
-    assert bad.exit_code == 2 and "--board" in bad.output
-    none = runner.invoke(
+    assert "model selection" in result.stdout and "chosen " in result.stdout
+
+
+def test_calibrate_errors_are_one_line_whatever_the_width(tmp_path: Path) -> None:
+    folder = long_folder(tmp_path)
+    args = ["--board", "9x6", "--square", "0.06", "-o", str(folder / "c.yaml")]
+    pattern = str(folder / "*.nothing")
+    none = runner.invoke(app, ["calibrate", "--left", pattern, "--right", "x", *args], env=NARROW)
+    assert none.exit_code == 2
+    assert none.stderr.splitlines() == [f"error: --left {pattern!r} matches no files"]
+    bad = runner.invoke(
         app,
-        [
-            "calibrate",
-            "--left",
-            str(tmp_path / "*.nothing"),
-            "--right",
-            "x",
-            "--board",
-            "9x6",
-            "--square",
-            "0.06",
-            "-o",
-            "x.yaml",
-        ],
+        ["calibrate", "--left", pattern, "--right", "x", "--board", "9by6", *args[2:]],
+        env=NARROW,
     )
-    assert none.exit_code == 2 and "matches no files" in none.output
+    assert bad.exit_code == 2
+    assert bad.stderr.splitlines() == [
+        "error: --board: board must be COLSxROWS inner corners like 9x6, got '9by6'"
+    ]
+    assert list(folder.iterdir()) == []
+
+
+def test_an_unreadable_image_is_rejected_with_the_reason(
+    board_images: Path, tmp_path: Path
+) -> None:
+    folder = long_folder(tmp_path)
+    for side in ("left", "right"):
+        (folder / side).mkdir()
+        for src in sorted((board_images / side).glob("*.png"))[:6]:
+            (folder / side / src.name).write_bytes(src.read_bytes())
+    broken = folder / "left" / "l00.png"
+    broken.write_bytes(b"not a png")
+    args = calibrate_args(folder, folder / "c.yaml")
+    result = runner.invoke(app, [*args, "--model", "constrained", "--json"], env=NARROW)
+    assert result.exit_code == 0, result.output
+    assert "findDecoder" not in result.output and "WARN" not in result.output
+    doc = json.loads(result.stdout)
+    assert {"file": str(broken), "reason": "not an image OpenCV can decode (9 bytes)"} in doc[
+        "rejected"
+    ]
+    assert doc["model"] == "constrained" and doc["model_selection"] is None
 
 
 def test_convert_calib_round_trip(tmp_path: Path) -> None:
@@ -231,3 +267,110 @@ def test_guided_calibration_from_a_running_sim_rig(tmp_path: Path) -> None:
     finally:
         server.terminate()
         server.wait(timeout=10)
+
+
+def turned_pair(extra_deg: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """The sim scene after the right camera turned by ``extra_deg`` (x, y, z)."""
+    from rigsync.drivers.sim import Scene, SceneView
+
+    base = SimConfig(ground=True)
+    rot = tuple(a + b for a, b in zip(base.right_rotation_deg, extra_deg, strict=True))
+    cfg = base.model_copy(update={"right_rotation_deg": rot})
+    g = stereo_geometry(cfg, W, H)
+    rng = np.random.default_rng(1)
+    out = []
+    for cam in (g.left, g.right):
+        radiance, _ = SceneView(Scene(cfg), cam, 2).render(0.0)
+        noisy = radiance * 200 + rng.normal(0, 1.5, radiance.shape)
+        out.append(np.clip(noisy, 0, 255).astype(np.uint8))
+    return out[0], out[1]
+
+
+def true_rows(calib: StereoCalibration, extra_deg: tuple[float, float, float]) -> float:
+    """Median |dy| under ``calib``'s rectification of true matches of the turned rig:
+    points 2..12 m away anywhere in the left image, projected through both cameras."""
+    from rigsync.calibration.rectify import row_diffs
+    from rigsync.drivers.sim.scene import undistort_points
+
+    base = SimConfig()
+    rot = tuple(a + b for a, b in zip(base.right_rotation_deg, extra_deg, strict=True))
+    g = stereo_geometry(base.model_copy(update={"right_rotation_deg": rot}), W, H)
+    rng = np.random.default_rng(2)
+    uv = np.column_stack([rng.uniform(0, W, 3000), rng.uniform(0, H, 3000)])
+    z = rng.uniform(2.0, 12.0, 3000)
+    rays = undistort_points(uv.reshape(-1, 1, 2), g.left.K, g.left.D).reshape(-1, 2)
+    points = np.column_stack([rays * z[:, None], z])
+    dy = row_diffs(calib, calib.rectify(0.0), g.left.project(points), g.right.project(points))
+    return float(np.median(np.abs(dy)))
+
+
+def test_autorect_restores_the_rows_of_a_turned_camera(tmp_path: Path) -> None:
+    """The right camera turned by 0.3 degrees after calibration: the file's rows
+    disagree by pixels; the corrected file brings them under 0.1 px."""
+    left, right = turned_pair((0.3, 0.0, 0.0))
+    cv2.imwrite(str(tmp_path / "l.png"), left)
+    cv2.imwrite(str(tmp_path / "r.png"), right)
+    calib = tmp_path / "calib.yaml"
+    save_as(truth(), calib, "rigsync")
+    out = tmp_path / "fixed.yaml"
+    args = ["autorect", "--calib", str(calib), "--left", str(tmp_path / "l.png")]
+    args += ["--right", str(tmp_path / "r.png"), "-o", str(out)]
+    result = runner.invoke(app, [*args, "--json"])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(result.stdout)
+    assert doc["before"]["error_px"] > 1.0
+    assert doc["after"]["error_px"] < 0.1
+    assert doc["rotation_deg"][0] == pytest.approx(0.3, abs=0.03)
+    # judged again by the turned rig's true geometry, not by the fit's own matches
+    fixed = load_calibration(out)
+    assert true_rows(fixed, (0.3, 0.0, 0.0)) < 0.1
+    assert true_rows(truth(), (0.3, 0.0, 0.0)) > 1.0
+    table = runner.invoke(app, [*args[:-1], str(tmp_path / "fixed2.yaml")])
+    assert table.exit_code == 0 and "row error median" in table.stdout
+    missing = runner.invoke(app, [*args[:3], "--left", str(tmp_path / "no.png"), *args[5:]])
+    assert missing.exit_code == 2
+    assert missing.stderr.splitlines() == [f"error: --left {tmp_path / 'no.png'}: no such file"]
+
+
+def test_calibration_export_feeds_rigsync_depth(tmp_path: Path) -> None:
+    """`calibration export --rig sim` writes the built-in sim rig's exact calibration,
+    and `rigsync depth` with it measures the sim box at its true 4.0 m."""
+    from rigsync.drivers.sim import Scene, SceneView
+
+    out = tmp_path / "sim.yaml"
+    result = runner.invoke(app, ["calibration", "export", "--rig", "sim", "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    exported = load_any(out)
+    np.testing.assert_allclose(exported.K1, truth().K1, rtol=1e-12)
+    np.testing.assert_allclose(exported.T, truth().T, rtol=1e-12)
+    g = stereo_geometry(SimConfig(), W, H)
+    for name, cam in (("l.png", g.left), ("r.png", g.right)):
+        image = (SceneView(Scene(SimConfig()), cam, 2).render(0.0)[0] * 200).astype(np.uint8)
+        cv2.imwrite(str(tmp_path / name), image)
+    depth = runner.invoke(
+        app,
+        [
+            *("depth", "--calib", str(out), "--left", str(tmp_path / "l.png")),
+            *("--right", str(tmp_path / "r.png"), "--out", str(tmp_path / "depth"), "--json"),
+        ],
+    )
+    assert depth.exit_code == 0, depth.output
+    summary = json.loads(depth.stdout)
+    assert summary["nearest_obstacle"]["range_m"] == pytest.approx(4.0, rel=0.03)
+    # other formats, and a rig of a config file with its own sim optics
+    cfg = tmp_path / "rigs.yaml"
+    cfg.write_text("rigs:\n  - name: wide\n    kind: sim\n    sim: {baseline_m: 0.3}\n")
+    ros = runner.invoke(
+        app,
+        [
+            *("calibration", "export", "--config", str(cfg), "--rig", "wide"),
+            *("--to", "ros", "-o", str(tmp_path / "ros")),
+        ],
+    )
+    assert ros.exit_code == 0, ros.output
+    assert load_any(tmp_path / "ros", image_size=(W, H)).baseline_m == pytest.approx(0.3)
+    nope = runner.invoke(
+        app, ["calibration", "export", "--rig", "nope", "-o", str(tmp_path / "x.yaml")]
+    )
+    assert nope.exit_code == 2 and nope.stderr.startswith("error: --rig 'nope': no such rig")
+    assert not (tmp_path / "x.yaml").exists()
