@@ -3,8 +3,12 @@ procedure, on the same board views: RMS, rectified row error, epipolar error,
 views kept, and how close each comes to the truth where the truth is known.
 
 Without ``--left/--right`` it renders ``--views`` board pairs through the sim
-rig's optics (known intrinsics, distortion and extrinsics). Prints one JSON
-object.
+rig's optics (known intrinsics, distortion and extrinsics); ``--spread`` below 1
+crowds them towards the image centre. ``--centre N`` keeps only the N views
+whose board lies nearest the image centre (a poorly covering set made from a
+good one); ``--scale`` resizes the images first. rigsync is run twice: with the
+full plumb_bob model forced (before model selection) and with ``model="auto"``
+(after). Prints one JSON object.
 """
 
 from __future__ import annotations
@@ -18,22 +22,29 @@ import cv2
 import numpy as np
 from rigsync.calibration.board import BoardSpec, detect
 from rigsync.calibration.model import StereoCalibration
+from rigsync.calibration.rectify import row_diffs
 from rigsync.calibration.stereo import (
     ViewPair,
     calibrate,
+    coverage,
     epipolar_error,
     opencv_sample_calibration,
     rectified_row_error,
 )
 from rigsync.drivers.sim import SimConfig, stereo_geometry
 from rigsync.drivers.sim.board import Board, BoardRenderer, board_poses, render_pair
+from rigsync.drivers.sim.scene import undistort_points
+from rigsync.server.files import read_image
 
 
-def synthetic(views: int, seed: int):
+def synthetic(views: int, seed: int, spread: float = 1.0):
     g = stereo_geometry(SimConfig(), 752, 480)
     board = Board(9, 6, 0.06)
     renderers = (BoardRenderer(g.left), BoardRenderer(g.right))
-    poses = board_poses(board, [g.left, g.right], views, seed=seed, distance_m=(0.6, 1.4))
+    distance = (0.6, 1.4) if spread >= 1.0 else (1.2, 1.8)
+    poses = board_poses(
+        board, [g.left, g.right], views, seed=seed, distance_m=distance, spread=spread
+    )
     images = [
         (f"sim{k:02d}", *render_pair(board, pose, renderers, seed=k))
         for k, pose in enumerate(poses)
@@ -42,14 +53,39 @@ def synthetic(views: int, seed: int):
     return images, truth, BoardSpec(9, 6, 0.06)
 
 
-def from_files(left: str, right: str):
+def from_files(left: str, right: str, scale: float = 1.0):
     lefts, rights = sorted(glob.glob(left)), sorted(glob.glob(right))
     if not lefts or len(lefts) != len(rights):
         raise SystemExit(f"--left matches {len(lefts)} files, --right {len(rights)}")
-    return [
-        (a, cv2.imread(a, cv2.IMREAD_GRAYSCALE), cv2.imread(b, cv2.IMREAD_GRAYSCALE))
-        for a, b in zip(lefts, rights, strict=True)
-    ]
+
+    def load(path: str):
+        image = read_image(path)
+        if scale != 1.0:
+            image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        return image
+
+    return [(a, load(a), load(b)) for a, b in zip(lefts, rights, strict=True)]
+
+
+def nearest_centre(views: list[ViewPair], size: tuple[int, int], keep: int) -> list[ViewPair]:
+    """The ``keep`` views whose board centre (left camera) is nearest the image centre."""
+    centre = np.array([(size[0] - 1) / 2, (size[1] - 1) / 2])
+    ranked = sorted(views, key=lambda v: float(np.linalg.norm(v.left.mean(axis=0) - centre)))
+    return ranked[:keep]
+
+
+def summary(calib: StereoCalibration, report, seconds: float, truth, views, size) -> dict:
+    out = {
+        "model": report.model,
+        "rms": report.rms,
+        "rectified_row_err_px": report.rectified_row_err_px,
+        "epipolar_err_px": report.epipolar_err_px,
+        "views_used": report.pairs_used,
+        "seconds": round(seconds, 3),
+    }
+    if truth is not None:
+        out["vs_truth"] = errors_vs_truth(calib, truth)
+    return out
 
 
 def errors_vs_truth(c: StereoCalibration, t: StereoCalibration) -> dict[str, float]:
@@ -58,7 +94,26 @@ def errors_vs_truth(c: StereoCalibration, t: StereoCalibration) -> dict[str, flo
         out[f"{name}_pct"] = float(100 * abs(c.K1[i, j] - t.K1[i, j]) / t.K1[i, j])
     out["baseline_pct"] = float(100 * abs(c.baseline_m - t.baseline_m) / t.baseline_m)
     out["rotation_deg"] = float(np.degrees(np.linalg.norm(cv2.Rodrigues(c.R @ t.R.T)[0])))
+    out["true_row_err_px"] = true_row_error(c, t)
     return out
+
+
+def true_row_error(c: StereoCalibration, t: StereoCalibration) -> dict[str, float]:
+    """|dy| under ``c``'s rectification of exact matches 1..10 m away spread over
+    the whole image of the true rig ``t`` (not only where the board was)."""
+    w, h = t.image_size
+    rng = np.random.default_rng(0)
+    uv = np.column_stack([rng.uniform(0, w, 5000), rng.uniform(0, h, 5000)])
+    z = rng.uniform(1.0, 10.0, 5000)
+    rays = undistort_points(uv.reshape(-1, 1, 2), t.K1, t.D1).reshape(-1, 2)
+    points = np.column_stack([rays * z[:, None], z])
+    left, _ = cv2.projectPoints(points, np.zeros(3), np.zeros(3), t.K1, t.D1)
+    rvec, _ = cv2.Rodrigues(t.R)
+    right, _ = cv2.projectPoints(points, rvec, t.T, t.K2, t.D2)
+    right = right.reshape(-1, 2)
+    inside = (right[:, 0] >= 0) & (right[:, 0] < w) & (right[:, 1] >= 0) & (right[:, 1] < h)
+    dy = np.abs(row_diffs(c, c.rectify(0.0), left.reshape(-1, 2)[inside], right[inside]))
+    return {"median": float(np.median(dy)), "p95": float(np.percentile(dy, 95))}
 
 
 def main() -> None:
@@ -69,15 +124,18 @@ def main() -> None:
     ap.add_argument("--square", type=float, default=0.025)
     ap.add_argument("--views", type=int, default=18)
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--spread", type=float, default=1.0)
+    ap.add_argument("--scale", type=float, default=1.0)
+    ap.add_argument("--centre", type=int, default=0, help="keep the N views nearest the centre")
     args = ap.parse_args()
     truth = None
     if args.left and args.right:
-        images = from_files(args.left, args.right)
+        images = from_files(args.left, args.right, args.scale)
         spec = BoardSpec.parse(args.board, args.square)
-        source = {"left": args.left, "right": args.right}
+        source = {"left": args.left, "right": args.right, "scale": args.scale}
     else:
-        images, truth, spec = synthetic(args.views, args.seed)
-        source = {"synthetic_views": args.views, "seed": args.seed}
+        images, truth, spec = synthetic(args.views, args.seed, args.spread)
+        source = {"synthetic_views": args.views, "seed": args.seed, "spread": args.spread}
     t0 = time.perf_counter()
     views = []
     for name, left, right in images:
@@ -86,9 +144,16 @@ def main() -> None:
             views.append(ViewPair(name, dl.corners, dr.corners))
     detect_s = time.perf_counter() - t0
     size = (images[0][1].shape[1], images[0][1].shape[0])
-    t0 = time.perf_counter()
-    ours, report = calibrate(views, spec, size)
-    ours_s = time.perf_counter() - t0
+    if args.centre:
+        views = nearest_centre(views, size, args.centre)
+        source["centre_views"] = args.centre
+    runs = {}
+    for label, model in (("before_plumb_bob", "plumb_bob"), ("after_auto", "auto")):
+        t0 = time.perf_counter()
+        calib, report = calibrate(views, spec, size, model=model)
+        runs[label] = summary(calib, report, time.perf_counter() - t0, truth, views, size)
+        if report.model_selection is not None:
+            runs[label]["model_selection"] = report.model_selection.as_dict()
     t0 = time.perf_counter()
     sample_rms, sample = opencv_sample_calibration(views, spec, size)
     sample_s = time.perf_counter() - t0
@@ -98,14 +163,10 @@ def main() -> None:
         "image_size": list(size),
         "pairs": len(images),
         "pairs_detected": len(views),
+        "coverage_left": coverage([v.left for v in views], size, spec),
         "detect_s": round(detect_s, 2),
-        "rigsync": {
-            "rms": report.rms,
-            "rectified_row_err_px": report.rectified_row_err_px,
-            "epipolar_err_px": report.epipolar_err_px,
-            "views_used": report.pairs_used,
-            "seconds": round(ours_s, 3),
-        },
+        "rigsync": runs["after_auto"],  # the model chosen by leave-one-view-out error
+        "rigsync_plumb_bob": runs["before_plumb_bob"],  # the full model forced: the old default
         "opencv_stereo_calib_sample": {
             "rms": sample_rms,
             "rectified_row_err_px": sample_rows,
@@ -115,10 +176,10 @@ def main() -> None:
         },
     }
     if truth is not None:
-        result["rigsync"]["vs_truth"] = errors_vs_truth(ours, truth)
         result["opencv_stereo_calib_sample"]["vs_truth"] = errors_vs_truth(sample, truth)
-    result["ratio_rms"] = report.rms / sample_rms
-    result["ratio_row_err_median"] = report.rectified_row_err_px["median"] / sample_rows["median"]
+    after = runs["after_auto"]
+    result["ratio_rms"] = after["rms"] / sample_rms
+    result["ratio_row_err_median"] = after["rectified_row_err_px"]["median"] / sample_rows["median"]
     print(json.dumps(result, indent=2))
 
 

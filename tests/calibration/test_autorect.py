@@ -63,8 +63,16 @@ def test_row_homographies_for_an_uncalibrated_pair() -> None:
     H_left, H_right, before, after = row_homographies(left, right)
     assert before.error_px > 1.0
     assert after.error_px < 0.3
-    # the correction is split: each view moves half way
-    assert np.allclose(H_left[1, 2], -H_right[1, 2])
+    # judged on the warped images themselves, with matches found afresh by
+    # another detector: the rows now agree, and neither view alone was enough
+    import cv2
+
+    warped_l = cv2.warpPerspective(left, H_left, (W, H))
+    warped_r = cv2.warpPerspective(right, H_right, (W, H))
+    m = match_features(warped_l, warped_r, detector="orb")
+    assert np.median(np.abs(m.left[:, 1] - m.right[:, 1])) < 0.5
+    only_left = match_features(warped_l, right, detector="orb")
+    assert np.median(np.abs(only_left.left[:, 1] - only_left.right[:, 1])) > 0.5
 
 
 def test_too_few_matches_is_a_clear_error() -> None:
