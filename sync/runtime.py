@@ -306,8 +306,9 @@ class RigRuntime(Generic[R]):
                 else f"{key} {h.name}: not open yet"
                 for key, h in bad
             )
-            if self.last_pair_at is None and since_start < self.STARTUP_S:
-                return RigState.STARTING, reason
+            failed = any(h.state == "reconnecting" for _, h in bad)
+            if not failed and self.last_pair_at is None and since_start < self.STARTUP_S:
+                return RigState.STARTING, reason  # not opened yet: still starting
             return RigState.DEGRADED, reason
         failing = self._processing_failure(now)
         if failing is not None:

@@ -7,12 +7,17 @@ import itertools
 import random
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 
 import pytest
 from rigsync.drivers.base import Camera, Frame
 from rigsync.drivers.sim import SimCamera, SimConfig, SimTrigger, SimWorld, code
 from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigRuntime, RigState
+
+from tests.waiting import wait_until
 
 
 class Recording:
@@ -31,14 +36,36 @@ class Recording:
         return getattr(self._camera, name)
 
 
-def run_rig(cfg: SimConfig, seconds: float, channel: str, compute=lambda pair: pair, **kwargs):
-    SimWorld.create(channel, cfg, 752, 480)
+@dataclass
+class SimRig:
+    rt: RigRuntime
+    left: Recording
+    right: Recording
+    pairs: list[StereoPair]
+
+
+@contextmanager
+def sim_rig(
+    cfg: SimConfig,
+    channel: str,
+    compute=lambda pair: pair,
+    publish=None,
+    size: tuple[int, int] = (752, 480),
+    **kwargs,
+) -> Iterator[SimRig]:
+    """A running runtime on a fresh sim channel; stopped (and the channel
+    removed) on leaving, whatever the test did."""
+    world = SimWorld.create(channel, cfg, *size)
+    for side in ("left", "right"):  # cast the static scene now: a slow first open would
+        world.view(side)  # start the trigger (and scene time) before the cameras listen
     left = Recording(SimCamera(f"{channel}.left", channel=channel, side="left", auto_gain=True))
     right = Recording(SimCamera(f"{channel}.right", channel=channel, side="right"))
     pairs: list[StereoPair] = []
     lock = threading.Lock()
 
-    def publish(pair: StereoPair, result: object) -> None:
+    def record(pair: StereoPair, result: object) -> None:
+        if publish is not None:
+            publish(pair, result)
         with lock:
             pairs.append(pair)
 
@@ -48,19 +75,20 @@ def run_rig(cfg: SimConfig, seconds: float, channel: str, compute=lambda pair: p
         right,
         SimTrigger(channel, rate_hz=20.0),
         compute,
-        publish,
+        record,
         nominal_latency_ms={"left": 20.2, "right": 20.2},
         **kwargs,
     )
     rt.start()
-    states = []
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        states.append(rt.state)
-        time.sleep(0.05)
-    rt.stop()
-    SimWorld.remove(channel)
-    return rt, left, right, pairs, states
+    try:
+        yield SimRig(rt, left, right, pairs)
+    finally:
+        rt.stop()
+        SimWorld.remove(channel)
+
+
+def last_seq(pairs: list[StereoPair]) -> int:
+    return pairs[-1].seq if pairs else -1
 
 
 def assert_pairs_true(pairs: list[StereoPair]) -> None:
@@ -72,18 +100,21 @@ def assert_pairs_true(pairs: list[StereoPair]) -> None:
 
 
 def test_clean_rig_pairs_every_trigger() -> None:
-    rt, _left, _right, pairs, states = run_rig(SimConfig(), 3.0, "rt-clean")
-    assert len(pairs) >= 45
-    assert_pairs_true(pairs)
-    stats = rt.pairer.stats
+    with sim_rig(SimConfig(), "rt-clean") as rig:
+        wait_until(lambda: rig.rt.state is RigState.RUNNING, 30, "the rig to run")
+        wait_until(lambda: len(rig.pairs) >= 45, 60, "45 pairs")
+    assert_pairs_true(rig.pairs)
+    stats = rig.rt.pairer.stats
     assert stats.dropped_left == stats.dropped_right == stats.late == 0
-    assert RigState.RUNNING in states
-    assert rt.state is RigState.STOPPED
+    assert rig.rt.state is RigState.STOPPED
+    assert rig.rt.errors.counts == {}
 
 
 def test_drops_are_counted_and_never_mispaired() -> None:
     cfg = SimConfig(drop_left=0.2, drop_right=0.2, seed=11, skew_ms=3.0, skew_jitter_ms=1.0)
-    rt, left, right, pairs, _ = run_rig(cfg, 4.0, "rt-drops")
+    with sim_rig(cfg, "rt-drops") as rig:
+        wait_until(lambda: last_seq(rig.pairs) >= 80, 60, "pairs up to trigger 80")
+    left, right, pairs = rig.left, rig.right, rig.pairs
     assert_pairs_true(pairs)
     both = set(left.seen) & set(right.seen)
     emitted = {p.seq for p in pairs}
@@ -93,22 +124,26 @@ def test_drops_are_counted_and_never_mispaired() -> None:
     assert emitted <= both
     only_right = set(right.seen) - set(left.seen)
     only_left = set(left.seen) - set(right.seen)
-    stats = rt.pairer.stats
+    stats = rig.rt.pairer.stats
     assert stats.dropped_left >= len(only_right) - 3 and stats.dropped_left > 0
     assert stats.dropped_right >= len(only_left) - 3 and stats.dropped_right > 0
     assert stats.skew_max_ms > 2.0
 
 
 def test_stale_first_frame_is_refused() -> None:
-    _rt, left, _, pairs, _ = run_rig(SimConfig(stale_first_frame=True), 2.0, "rt-stale")
-    assert left.seen[0] == 2**32 - 1  # the camera did hand out a stale image first
-    assert len(pairs) >= 25
-    assert_pairs_true(pairs)
+    with sim_rig(SimConfig(stale_first_frame=True), "rt-stale") as rig:
+        wait_until(lambda: len(rig.pairs) >= 25, 60, "25 pairs")
+    assert rig.left.seen[0] == 2**32 - 1  # the camera did hand out a stale image first
+    assert_pairs_true(rig.pairs)
 
 
 def test_gain_is_mirrored_to_the_right_camera() -> None:
     cfg = SimConfig(gain_drift_per_s=10.0)
-    rt, _, _right, pairs, _ = run_rig(cfg, 2.5, "rt-gain")
+    with sim_rig(cfg, "rt-gain") as rig:
+        # 2 s of scene time: the left's auto gain has moved by about 20
+        wait_until(lambda: len(rig.pairs) >= 10, 60, "10 pairs")
+        wait_until(lambda: last_seq(rig.pairs) - rig.pairs[0].seq >= 40, 60, "2 s of pairs")
+    rt, pairs = rig.rt, rig.pairs
     assert rt.counters.gain_updates > 10
     late = pairs[-10:]
     for p in late:  # the right camera follows one pair behind the left's auto gain
@@ -117,17 +152,22 @@ def test_gain_is_mirrored_to_the_right_camera() -> None:
 
 
 def test_disconnect_degrades_and_recovers() -> None:
-    cfg = SimConfig(disconnect_left_at_s=1.0, disconnect_for_s=1.0)
-    rt, _, _, pairs, states = run_rig(cfg, 4.5, "rt-disc", retry_s=0.2)
-    assert RigState.DEGRADED in states
-    i = states.index(RigState.DEGRADED)
-    assert RigState.RUNNING in states[i:], "never recovered"
+    cfg = SimConfig(disconnect_left_at_s=2.0, disconnect_for_s=1.0)
+    with sim_rig(cfg, "rt-disc", retry_s=0.2) as rig:
+        rt = rig.rt
+        reason = wait_until(
+            lambda: rt.state is RigState.DEGRADED and rt.reason, 60, "the rig to degrade"
+        )
+        assert "left" in reason and "disconnect" in reason
+        wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to recover")
+        assert rt.reason is None
+        wait_until(lambda: last_seq(rig.pairs) > 80, 60, "pairs past trigger 80")
     h = rt.health["left"]
     assert h.reconnects >= 1 and "disconnect" in (h.last_error or "")
-    assert_pairs_true(pairs)
-    gap = [b.seq - a.seq for a, b in itertools.pairwise(pairs)]
+    assert_pairs_true(rig.pairs)
+    assert rig.pairs[0].seq < 40, "no pairs before the disconnect: the test proves nothing"
+    gap = [b.seq - a.seq for a, b in itertools.pairwise(rig.pairs)]
     assert max(gap) >= 15  # about a second of triggers without the left camera
-    assert pairs[-1].seq > 60
 
 
 def test_parallel_workers_publish_in_trigger_order() -> None:
@@ -137,10 +177,10 @@ def test_parallel_workers_publish_in_trigger_order() -> None:
         time.sleep(rng.uniform(0.0, 0.08))  # later pairs often finish first
         return pair
 
-    rt, _, _, pairs, _ = run_rig(SimConfig(), 3.0, "rt-workers", compute=slow, workers=3)
-    assert len(pairs) >= 40
-    assert_pairs_true(pairs)  # includes: strictly increasing trigger numbers
-    assert rt.counters.processed == len(pairs)
+    with sim_rig(SimConfig(), "rt-workers", compute=slow, workers=3) as rig:
+        wait_until(lambda: len(rig.pairs) >= 40, 60, "40 pairs")
+    assert_pairs_true(rig.pairs)  # includes: strictly increasing trigger numbers
+    assert rig.rt.counters.processed == len(rig.pairs)
 
 
 def test_processing_errors_are_counted_not_fatal() -> None:
@@ -149,7 +189,13 @@ def test_processing_errors_are_counted_not_fatal() -> None:
             raise RuntimeError("boom")
         return pair
 
-    rt, _, _, pairs, _ = run_rig(SimConfig(), 2.0, "rt-flaky", compute=flaky, workers=2)
-    assert rt.counters.process_errors >= 5
-    assert pairs and all(p.seq % 4 for p in pairs)
-    assert_pairs_true(pairs)
+    with sim_rig(SimConfig(), "rt-flaky", compute=flaky, workers=2) as rig:
+        rt = rig.rt
+        wait_until(lambda: rt.counters.process_errors >= 5, 60, "5 failed pairs")
+        wait_until(lambda: len(rig.pairs) >= 15, 60, "15 pairs")
+        # one pair in four failing is not a failing rig
+        assert rt.state is RigState.RUNNING, rt.reason
+    assert all(p.seq % 4 for p in rig.pairs)
+    assert_pairs_true(rig.pairs)
+    assert rt.errors.counts["compute"] == rt.counters.process_errors
+    assert rt.errors.last is not None and rt.errors.last.error == "boom"

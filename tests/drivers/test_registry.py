@@ -1,0 +1,68 @@
+"""The driver registry: one front door by kind, and a clear error for a kind
+nobody registered."""
+
+from __future__ import annotations
+
+import pytest
+from rigsync.drivers import registry
+from rigsync.drivers.base import DeviceError, DeviceNotFound, NoDriverError
+from rigsync.drivers.sim import SimCamera, SimTrigger
+
+
+def test_open_camera_builds_the_registered_driver_unopened() -> None:
+    cam = registry.open_camera("sim", "reg.left", channel="reg", side="left", gain=7.0)
+    assert isinstance(cam, SimCamera)
+    assert (cam.name, cam.channel, cam.side, cam.get_gain()) == ("reg.left", "reg", "left", 7.0)
+    assert not cam.is_open  # the registry builds; the runtime opens
+
+
+def test_open_trigger_picks_the_driver_by_the_port_scheme() -> None:
+    trig = registry.open_trigger("sim://reg", rate_hz=25.0, width_us=300.0)
+    assert isinstance(trig, SimTrigger)
+    assert (trig.name, trig.channel, trig.rate_hz, trig.width_us) == (
+        "sim://reg",
+        "reg",
+        25.0,
+        300.0,
+    )
+
+
+def test_a_registered_factory_gets_the_name_and_settings(monkeypatch) -> None:
+    monkeypatch.setattr(registry, "_cameras", dict(registry._cameras))
+    made = []
+
+    def factory(name: str, **settings):
+        made.append((name, settings))
+        return "camera"
+
+    registry.register_camera("toy", factory)
+    assert registry.open_camera("toy", "c1", fps=5.0) == "camera"
+    assert made == [("c1", {"fps": 5.0})]
+    assert registry.camera_drivers() == sorted(["sim", "toy"])
+
+
+def test_unknown_camera_kind_is_no_driver_not_device_not_found() -> None:
+    with pytest.raises(NoDriverError) as info:
+        registry.open_camera("ueye9000", "rig.left")
+    err = info.value
+    assert isinstance(err, LookupError) and isinstance(err, DeviceError)
+    assert not isinstance(err, DeviceNotFound)  # nothing was looked for
+    assert (err.device, err.kind, err.available) == ("rig.left", "ueye9000", ["sim"])
+    assert str(err) == "rig.left: no camera driver 'ueye9000' (available: sim)"
+
+
+@pytest.mark.parametrize(
+    ("port", "scheme"), [("/dev/ttyACM0", "serial"), ("auto", "serial"), ("tcp://h:1", "tcp")]
+)
+def test_unknown_trigger_scheme_is_no_driver(port: str, scheme: str) -> None:
+    with pytest.raises(NoDriverError) as info:
+        registry.open_trigger(port, rate_hz=20.0, width_us=500.0)
+    err = info.value
+    assert (err.device, err.kind, err.available) == (port, scheme, ["sim"])
+    assert str(err) == f"{port}: no trigger driver for {scheme!r} ports (available: sim)"
+
+
+def test_with_nothing_registered_the_message_says_none(monkeypatch) -> None:
+    monkeypatch.setattr(registry, "_cameras", {})
+    with pytest.raises(NoDriverError, match=r"no camera driver 'sim' \(available: none\)"):
+        registry.open_camera("sim", "c")
