@@ -19,8 +19,10 @@ about its frame's +z with 0 along +x, so:
 
 Ranges follow REP 117: finite inside [range_min, range_max]; -inf when the
 only returns were too close, +inf when they were all too far, NaN when there
-was no valid measurement at all. Bins are ``1/f`` radians wide (one pixel on
-the axis), the widest a pixel gets, so no bin inside the field is left empty.
+was no valid measurement at all (no texture, no match, a blind pair): +inf
+says "seen, and nothing in range", which only a measurement can say. Bins
+are ``1/f`` radians wide (one pixel on the axis), the widest a pixel gets,
+so no bin inside the field is left empty.
 
 The message. :class:`LaserScan` is what the pipeline computes with (ranges
 as a numpy array, REP 117 values inside); :class:`LaserScanMessage` is its

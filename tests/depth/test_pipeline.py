@@ -129,6 +129,9 @@ def test_from_files_takes_a_rigs_parameters(tmp_path) -> None:
     cfg.write_text("rigs:\n  - name: a\n    kind: sim\n    matcher: {block_size: 4}\n")
     with pytest.raises(ValueError, match=r"rigs\[0\]\.matcher\.block_size: must be odd, got 4$"):
         Pipeline.from_files(tmp_path / "calib.yaml", cfg)
+    cfg.write_text("rigs:\n  - {name: a, kind: stereo}\n")
+    with pytest.raises(ValueError, match=r"rigs\[0\]\.kind: rig kind 'stereo' has no matcher"):
+        Pipeline.from_files(tmp_path / "calib.yaml", cfg)
 
 
 def test_from_files_finds_obstacles_as_the_rig_config_says(tmp_path) -> None:
