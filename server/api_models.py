@@ -31,15 +31,72 @@ class LaserScan(BaseModel):
     intensities: list[float | None]
 
 
-class Scans(BaseModel):
+class Provenance(BaseModel):
+    """Which pair a result comes from, and whether it is still current."""
+
+    seq: int = Field(description="trigger sequence number of the pair")
+    stamp: Stamp = Field(description="wall-clock time of the trigger pulse")
+    age_s: float = Field(description="seconds since the pair was published")
+    stale: bool = Field(
+        description="true when newer pairs should have replaced this one by now "
+        "(the rig or its producing thread has stopped)"
+    )
+
+
+class Scans(Provenance):
+    blind: str | None = Field(
+        description="why the pair carries no information (a covered or blinded camera, "
+        "a uniform scene); its ranges are then all null (NaN inside)"
+    )
     horizontal: LaserScan
     vertical: LaserScan
+
+
+class NearestObstacle(BaseModel):
+    range_m: float | None
+    bearing_deg: float | None
+    elevation_deg: float | None
+
+
+class Obstacle(BaseModel):
+    id: int = Field(description="stable across pairs when tracked; -1 when not")
+    centroid: list[float | None] = Field(description="x, y, z in the rectified left optical frame")
+    range_m: float | None = Field(description="distance of the nearest point")
+    centroid_range_m: float | None
+    bearing_deg: float | None = Field(description="positive to the left")
+    elevation_deg: float | None = Field(description="positive up")
+    extent_m: list[float | None]
+    points: int
+
+
+class Avoidance(BaseModel):
+    action: str = Field(description="clear | steer | stop | reverse_and_turn | unknown")
+
+    model_config = {"extra": "allow"}
+
+
+class ObstaclesLatest(BaseModel):
+    seq: int
+    stamp: Stamp
+    age_s: float
+    stale: bool
+    persisted: bool = Field(description="passed the persistence filter (the obstacle thread)")
+    nearest: NearestObstacle | None
+    obstacles: list[Obstacle]
+    avoidance: Avoidance
+
+
+class Index(BaseModel):
+    service: str
+    version: str
+    links: dict[str, str]
 
 
 class RigSummary(BaseModel):
     name: str
     kind: str
     state: str = Field(description="starting | running | degraded | stopped | failed")
+    reason: str | None = Field(None, description="why the rig is degraded or failed")
     pairs: int
     fps: float | None = Field(description="processed pairs per second, recent")
     error: str | None = None
@@ -52,6 +109,20 @@ class Health(BaseModel):
     rigs: dict[str, str]
 
 
+class ThreadError(BaseModel):
+    stage: str = Field(description="the thread or stage that raised")
+    error: str
+    type: str = Field(description="the exception's class")
+    at: str = Field(description="ISO 8601, UTC")
+    age_s: float
+
+
+class ThreadErrors(BaseModel):
+    counts: dict[str, int] = Field(description="unexpected exceptions per thread or stage")
+    total: int
+    last: ThreadError | None
+
+
 class RigDetail(RigSummary):
     image_size: tuple[int, int]
     roi: tuple[int, int, int, int] | None
@@ -60,8 +131,15 @@ class RigDetail(RigSummary):
     latency_ms: dict[str, float | None]
     stage_ms: dict[str, float]
     last_seq: int | None
+    last_age_s: float | None
     valid_fraction: float | None
+    blind: str | None = Field(description="why the newest pair carries no information")
     rectification_error_px: float | None = Field(
         description="median |y_left - y_right| of feature matches after rectification, "
         "checked every few seconds; rising means the rig's mounts moved"
     )
+    autorect: dict[str, object] | None = Field(
+        description="automatic re-rectification: threshold, corrections applied, and the "
+        "row error before and after the last one"
+    )
+    threads: ThreadErrors = Field(description="the manager's own threads (watchers)")

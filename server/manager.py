@@ -14,11 +14,11 @@ import os
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
-from rigsync.calibration.autorect import RowAlignment, row_alignment
+from rigsync.calibration.autorect import RowAlignment, correct_rotation, row_alignment
 from rigsync.calibration.io import load_any
 from rigsync.calibration.model import StereoCalibration
 from rigsync.calibration.range_curve import load_range_curve
@@ -35,6 +35,7 @@ from rigsync.depth.pipeline import Pipeline, Result
 from rigsync.drivers.base import Camera, DeviceError, Trigger, now_ns
 from rigsync.drivers.registry import open_camera, open_trigger
 from rigsync.drivers.sim import SimCamera, SimWorld
+from rigsync.sync.errors import ThreadErrors
 from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigRuntime
 
@@ -50,6 +51,10 @@ class Latest:
     seq: int
     stamp_ns: int  # wall clock (UNIX epoch) of the trigger pulse
     result: Result
+    published: float = field(default_factory=time.monotonic)  # monotonic seconds
+
+    def age_s(self) -> float:
+        return time.monotonic() - self.published
 
     @property
     def left_raw(self) -> np.ndarray:
@@ -105,6 +110,10 @@ class ObstacleReport:
     obstacles: list[Obstacle]
     avoidance: dict[str, object]
     persisted: bool  # passed the persistence filter (the rig's obstacle thread)
+    published: float  # monotonic time its pair was published
+
+    def age_s(self) -> float:
+        return time.monotonic() - self.published
 
 
 def detect_in(
@@ -117,11 +126,18 @@ def detect_in(
     if tracker is not None:
         found = tracker.update(found)
     hint = hint_for(latest.result.horizontal, params)
-    return ObstacleReport(latest.seq, latest.stamp_ns, found, hint, tracker is not None)
+    return ObstacleReport(
+        latest.seq, latest.stamp_ns, found, hint, tracker is not None, latest.published
+    )
 
 
 class ManagedRig:
     LATENCY_WINDOW = 512
+    RECTIFICATION_CHECK_S = 10.0
+    OBSTACLE_DEMAND_S = 10.0  # on-request clustering runs this long after the last request
+    OBSTACLE_ON_REQUEST_PAUSE = 3.0  # idle this many times a clustering's duration
+    JOIN_S = 5.0
+    MIN_INLIERS = 12  # feature matches a rectification figure needs
 
     def __init__(self, config: _RigBase, wall_offset_ns: int, workers: int = 2) -> None:
         self.config = config
@@ -131,6 +147,8 @@ class ManagedRig:
         self.error: str | None = None
         self.runtime: RigRuntime[Result] | None = None
         self.pipeline: Pipeline | None = None
+        self.calibration: StereoCalibration | None = None
+        self._calibration_gen = 0
         self._wall_offset_ns = wall_offset_ns
         self._latest: Latest | None = None
         self._latest_lock = threading.Lock()
@@ -140,10 +158,19 @@ class ManagedRig:
         self._result_times: deque[float] = deque(maxlen=64)
         self.rectification: RowAlignment | None = None
         self.rectification_at: float | None = None
+        self.autorect_applied = 0
+        self.autorect_last: dict[str, object] | None = None
         self._stop = threading.Event()
-        self._monitor: threading.Thread | None = None
-        self._obstacle_thread: threading.Thread | None = None
+        self._threads: dict[str, threading.Thread] = {}
+        self._threads_lock = threading.Lock()
+        self.thread_errors = ThreadErrors(self.name)  # the watchers' own
         self.obstacles: ObstacleReport | None = None
+        self._obstacles_new = threading.Condition()
+        self._obstacles_asked = threading.Event()
+        self._obstacles_asked_at = 0.0
+        self.stuck_threads: list[str] = []
+        self._closers: list[Callable[[], None]] = []
+        self._next_check_s = 2.0
 
     # -- lifecycle ------------------------------------------------------------------
     def start(self) -> None:
@@ -154,7 +181,6 @@ class ManagedRig:
             log.error("rig %s: cannot start: %s", self.name, exc)
             return
         cams = self.config.cameras
-        calibration = devices.calibration
         curve = None
         if self.config.range_curve is not None:
             try:
@@ -163,6 +189,7 @@ class ManagedRig:
                 self.error = str(exc)
                 log.error("rig %s: cannot start: %s", self.name, exc)
                 return
+        self.calibration = devices.calibration
 
         m = self.config.matcher
         # one adaptive range for all workers, so they agree on what to search
@@ -175,8 +202,9 @@ class ManagedRig:
         cores = worker_cores(self.workers)
 
         def make_pipeline() -> Pipeline:
+            assert self.calibration is not None
             return Pipeline(
-                calibration,
+                self.calibration,
                 self.config.matcher,
                 self.config.roi,
                 self.config.scan,
@@ -201,93 +229,218 @@ class ManagedRig:
         )
         self.runtime.start()
         self._stop.clear()
-        self._monitor = threading.Thread(
-            target=self._watch_rectification, name=f"{self.name}-rectification", daemon=True
-        )
-        self._monitor.start()
+        self._spawn("rectification", self._check_rectification, self._rectification_wait)
         if self.config.obstacles.enabled:
-            self._obstacle_thread = threading.Thread(
-                target=self._watch_obstacles, name=f"{self.name}-obstacles", daemon=True
-            )
-            self._obstacle_thread.start()
+            self._start_obstacles(tracked=True)
 
-    def stop(self) -> None:
+    def stop(self) -> list[str]:
+        """Stop every thread of the rig; returns (and logs) the names of those
+        that did not end in time, also kept in :attr:`stuck_threads`."""
         self._stop.set()
-        for thread in (self._monitor, self._obstacle_thread):
-            if thread is not None:
-                thread.join(timeout=5.0)
+        self._obstacles_asked.set()  # wake an idle on-request clusterer
+        with self._threads_lock:
+            threads = list(self._threads.values())
+        deadline = time.monotonic() + self.JOIN_S
+        for thread in threads:
+            thread.join(timeout=max(0.0, deadline - time.monotonic()))
+        stuck = [t.name for t in threads if t.is_alive()]
         if self.runtime is not None:
-            self.runtime.stop()
+            stuck += self.runtime.stop() or []
+        for name in stuck:
+            log.warning("rig %s: thread %s did not end when stopped", self.name, name)
+        self.stuck_threads = stuck
+        for close in self._closers:
+            close()
+        self._closers.clear()
         if isinstance(self.config, SimRig):
             SimWorld.remove(self.name)
+        return stuck
 
-    def detect_obstacles(self, latest: Latest) -> ObstacleReport:
-        """Obstacles of one result (no persistence filter), and the avoidance hint."""
-        assert self.pipeline is not None
-        return detect_in(latest, self.pipeline, self.config.obstacles, None)
+    # -- the manager's own threads ----------------------------------------------------
+    def _spawn(
+        self, role: str, step: Callable[[], None], wait: Callable[[], float], lowest: bool = True
+    ) -> None:
+        """A thread (at the lowest priority unless ``lowest`` is false) that runs
+        ``step`` until the rig stops, ``wait()`` seconds apart. An exception in
+        ``step`` is logged with the rig and the thread, counted and shown in
+        ``/rigs/{rig}``, and the thread carries on (backing off while the same
+        error repeats): a watcher never dies of one bad pair."""
+        name = f"{self.name}-{role}"
 
-    def _watch_obstacles(self) -> None:
+        def run() -> None:
+            if lowest:
+                lower_priority()
+            while not self._stop.wait(wait()):
+                try:
+                    step()
+                except Exception as exc:  # logged, counted and shown by record()
+                    self._stop.wait(self.thread_errors.record(role, exc))
+                else:
+                    self.thread_errors.ok(role)
+
+        thread = threading.Thread(target=run, name=name, daemon=True)
+        with self._threads_lock:
+            self._threads[role] = thread
+        thread.start()
+
+    def _ended_threads(self) -> list[str]:
+        """Threads of the running rig that are no longer alive."""
+        if self._stop.is_set():
+            return []
+        with self._threads_lock:
+            return [t.name for t in self._threads.values() if not t.is_alive()]
+
+    # -- obstacles ------------------------------------------------------------------
+    def _start_obstacles(self, tracked: bool) -> None:
         """Cluster the newest result's cloud whenever the last clustering is
-        done: the rate adapts to the machine and the pipeline never waits."""
-        lower_priority()
+        done: the rate adapts to the machine and the pipeline never waits.
+        ``tracked`` (``obstacles.enabled``): persistence filter, stable ids and
+        UDP datagrams, always on; otherwise only while clients ask."""
         params = self.config.obstacles
-        tracker = ObstacleTracker(params)
+        tracker = ObstacleTracker(params) if tracked else None
         notifier = None
-        if params.udp is not None:
+        if tracked and params.udp is not None:
             host, _, port = params.udp.rpartition(":")
             notifier = UdpNotifier(host, int(port))
-        seq = None
-        try:
-            while not self._stop.is_set():
-                latest = self.wait_result(seq, timeout=0.5)
-                if latest is None or latest.seq == seq or self.pipeline is None:
-                    continue
-                seq = latest.seq
-                report = detect_in(latest, self.pipeline, params, tracker)
+            self._closers.append(notifier.close)
+        done: list[int | None] = [None]  # the seq last clustered
+        pause = [0.0]
+
+        def step() -> None:
+            idle = time.monotonic() - self._obstacles_asked_at > self.OBSTACLE_DEMAND_S
+            if not tracked and idle:
+                self._obstacles_asked.clear()
+                self._obstacles_asked.wait(1.0)
+                return
+            latest = self.wait_result(done[0], timeout=0.5)
+            pipeline = self.pipeline
+            if latest is None or latest.seq == done[0] or pipeline is None:
+                return
+            done[0] = latest.seq
+            began = time.monotonic()
+            report = detect_in(latest, pipeline, params, tracker)
+            pause[0] = (time.monotonic() - began) * self.OBSTACLE_ON_REQUEST_PAUSE
+            with self._obstacles_new:
                 self.obstacles = report
-                if notifier is not None:
-                    notifier.send(self.name, latest.stamp_ns, report.obstacles)
-        finally:
+                self._obstacles_new.notify_all()
             if notifier is not None:
-                notifier.close()
+                notifier.send(self.name, latest.stamp_ns, report.obstacles)
 
-    RECTIFICATION_CHECK_S = 10.0
+        if tracked:
+            self._spawn("obstacles", step, lambda: 0.0)
+        else:
+            # clients are waiting: normal priority (at the lowest it starves while
+            # the workers keep the cores busy), but idle 3/4 of the time so it
+            # takes at most a quarter of one core from the rig
+            self._spawn("obstacles", step, lambda: pause[0], lowest=False)
 
-    def _watch_rectification(self) -> None:
-        """Every few seconds, how far apart the rows of the newest pair are
-        (feature matches after rectification): the rig's
-        ``rectification_error_px``. A rising figure means the mounts moved.
+    def obstacle_report(self, timeout_s: float) -> ObstacleReport | None:
+        """The newest obstacle report. Without the rig's obstacle thread
+        (``obstacles.enabled: false``) a request starts on-request clustering
+        of the newest pairs, off the request path and once per pair however
+        many clients ask; a first request waits up to ``timeout_s`` for it."""
+        self._obstacles_asked_at = time.monotonic()
+        self._obstacles_asked.set()
+        if self.runtime is not None and not self._stop.is_set():
+            with self._threads_lock:
+                running = "obstacles" in self._threads
+            if not running:
+                self._start_obstacles(tracked=False)
+        with self._obstacles_new:
+            self._obstacles_new.wait_for(lambda: self.obstacles is not None, timeout=timeout_s)
+            return self.obstacles
+
+    # -- rectification ----------------------------------------------------------------
+    def _rectification_wait(self) -> float:
+        return self._next_check_s
+
+    def _check_rectification(self) -> None:
+        """How far apart the rows of the newest pair are (feature matches after
+        rectification): the rig's ``rectification_error_px``, a rising figure
+        means the mounts moved. With ``autorect`` a figure over its threshold
+        swaps in a calibration whose right camera is turned back, between two
+        pairs, without stopping the rig.
 
         A check costs 0.6 s of CPU (SIFT on both full views); at normal
         priority it held the pipeline up long enough to drop pairs, so this
         thread runs at the lowest priority and takes only idle time."""
-        lower_priority()
-        wait = 2.0
-        while not self._stop.wait(wait):
-            wait = self.RECTIFICATION_CHECK_S
-            latest, pipeline = self._latest, self.pipeline
-            if latest is None or pipeline is None:
-                wait = 1.0
-                continue
-            if pipeline.rectifier is None:
-                continue
-            calib = pipeline.rectifier.calibration
-            try:
-                found = row_alignment(calib, latest.left_raw, latest.right_raw)
-            except cv2.error as exc:
-                log.warning("rig %s: rectification check failed: %s", self.name, exc)
-                continue
-            if found.inliers >= 12:
-                self.rectification = found
-                self.rectification_at = time.monotonic()
+        auto = getattr(self.config, "autorect", None)
+        latest, pipeline = self._latest, self.pipeline
+        if latest is None or pipeline is None:
+            self._next_check_s = 1.0
+            return
+        self._next_check_s = auto.check_s if auto is not None else self.RECTIFICATION_CHECK_S
+        if pipeline.rectifier is None:
+            return
+        calib = pipeline.rectifier.calibration
+        found = row_alignment(calib, latest.left_raw, latest.right_raw)
+        if found.inliers < self.MIN_INLIERS:
+            return
+        self.rectification = found
+        self.rectification_at = time.monotonic()
+        if auto is None or not found.error_px > auto.apply_above_px:
+            return
+        corrected, before, after = correct_rotation(calib, latest.left_raw, latest.right_raw)
+        applied = after.error_px < before.error_px
+        self.autorect_last = {
+            "seq": latest.seq,
+            "at": time.time(),
+            "before": before.as_dict(),
+            "after": after.as_dict(),
+            "rotation_deg": corrected.meta.get("autorect_deg"),
+            "applied": applied,
+        }
+        if applied:
+            self.set_calibration(corrected)
+            self.autorect_applied += 1
+            self._next_check_s = min(self._next_check_s, 2.0)  # measure the result soon
+            log.info(
+                "rig %s: re-rectified: row error %.3f -> %.3f px (right camera turned %s deg)",
+                self.name,
+                before.error_px,
+                after.error_px,
+                corrected.meta.get("autorect_deg"),
+            )
+        else:
+            log.warning(
+                "rig %s: re-rectification would not help (%.3f -> %.3f px); kept",
+                self.name,
+                before.error_px,
+                after.error_px,
+            )
+
+    def autorect_status(self) -> dict[str, object] | None:
+        auto = getattr(self.config, "autorect", None)
+        if auto is None:
+            return None
+        return {
+            "apply_above_px": auto.apply_above_px,
+            "applied": self.autorect_applied,
+            "last": self.autorect_last,
+        }
+
+    def set_calibration(self, calibration: StereoCalibration) -> None:
+        """Use ``calibration`` from the next pair on: each worker swaps its
+        pipeline (new rectification maps) before its next pair."""
+        with self._threads_lock:
+            self.calibration = calibration
+            self._calibration_gen += 1
+        old, self.pipeline = self.pipeline, self._make_pipeline()
+        if old is not None:
+            old.close()
 
     # -- processing (the runtime's worker threads) ---------------------------------------
     def _compute(self, pair: StereoPair) -> Result:
         """Runs on any worker: each worker thread has its own pipeline, since an
         OpenCV matcher keeps scratch buffers and must not be shared."""
-        pipeline = getattr(self._local, "pipeline", None)
-        if pipeline is None:
-            pipeline = self._local.pipeline = self._make_pipeline()
+        local = self._local
+        pipeline = getattr(local, "pipeline", None)
+        if pipeline is None or local.gen != self._calibration_gen:
+            if pipeline is not None:
+                pipeline.close()
+            local.gen = self._calibration_gen
+            pipeline = local.pipeline = self._make_pipeline()
+            self._closers.append(pipeline.close)
         return pipeline.process(
             pair.left.image, pair.right.image, pair.stamp_ns + self._wall_offset_ns
         )
@@ -319,11 +472,47 @@ class ManagedRig:
             )
             return self._latest
 
+    def stale_after_s(self) -> float:
+        """A result older than this should have been replaced: the runtime's
+        stall limit, after which the rig itself reads degraded."""
+        return RigRuntime.STALL_S
+
+    def is_stale(self, latest: Latest) -> bool:
+        return latest.age_s() > self.stale_after_s()
+
+    @property
+    def blind(self) -> str | None:
+        """Why the newest pair carries no information (covered or blinded
+        camera, uniform scene), or None."""
+        latest = self._latest
+        return latest.result.blind if latest is not None else None
+
+    @property
+    def reason(self) -> str | None:
+        """Why the rig is not simply running, or None."""
+        if self.error is not None:
+            return self.error
+        if self.runtime is None:
+            return None
+        reasons = []
+        runtime_reason = self.runtime.reason
+        if runtime_reason:
+            reasons.append(runtime_reason)
+        if self.blind is not None:
+            reasons.append(f"no information in the newest pair: {self.blind}")
+        reasons += [f"thread {name} has ended" for name in self._ended_threads()]
+        return "; ".join(reasons) or None
+
     @property
     def state(self) -> str:
         if self.error is not None:
             return "failed"
-        return self.runtime.state.value if self.runtime is not None else "stopped"
+        if self.runtime is None:
+            return "stopped"
+        state = self.runtime.state.value
+        if state == "running" and (self.blind is not None or self._ended_threads()):
+            return "degraded"
+        return state
 
     def output_fps(self) -> float | None:
         times = list(self._result_times)

@@ -3,7 +3,6 @@ simulated rig, read over real HTTP as a user's program would."""
 
 from __future__ import annotations
 
-import math
 import os
 import subprocess
 import sys
@@ -14,12 +13,14 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+from rigsync.calibration.autorect import match_features
 from rigsync.drivers.sim import code
 
 from tests.conftest import free_port
 
 BOX_M = 4.0
 WALL_M = 12.0
+STARTED = time.monotonic()  # before the service of this module starts
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +95,8 @@ def test_rig_detail(service: httpx.Client) -> None:
 
 def test_horizontal_scan_sees_the_box_and_the_wall(service: httpx.Client) -> None:
     scans = service.get("/rigs/sim/scans/latest").json()
-    assert set(scans) == {"horizontal", "vertical"}
+    assert set(scans) == {"seq", "stamp", "age_s", "stale", "blind", "horizontal", "vertical"}
+    assert scans["blind"] is None
     h = scans["horizontal"]
     assert h["header"]["frame_id"] == "sim_scan_horizontal"
     assert abs(h["header"]["stamp"]["sec"] - time.time()) < 60
@@ -128,7 +130,20 @@ def test_depth_png(service: httpx.Client) -> None:
     box = depth[200:280, 320:400]
     assert np.median(box[box > 0]) == pytest.approx(BOX_M * 1000, rel=0.02)
     assert (depth[:120] == 0).all() and (depth[360:] == 0).all()  # outside the ROI: no data
-    assert int(resp.headers["X-Rigsync-Seq"]) >= 0
+
+
+def test_every_result_names_its_pair_in_trigger_order(service: httpx.Client) -> None:
+    before = service.get("/rigs/sim/scans/latest").json()
+    depth = service.get("/rigs/sim/depth/latest")
+    after = service.get("/rigs/sim").json()
+    seq = int(depth.headers["X-Rigsync-Seq"])
+    assert before["seq"] <= seq <= after["last_seq"]
+    # 20 Hz trigger: the stamp is the pulse's wall-clock time, in step with the seq
+    stamp_s = int(depth.headers["X-Rigsync-Stamp-Ns"]) / 1e9
+    scan_stamp_s = before["stamp"]["sec"] + before["stamp"]["nanosec"] / 1e9
+    assert stamp_s - scan_stamp_s == pytest.approx((seq - before["seq"]) / 20.0, abs=0.01)
+    assert before["stale"] is False and depth.headers["X-Rigsync-Stale"] == "false"
+    assert 0.0 <= before["age_s"] < 2.0
 
 
 def test_raw_image_carries_its_trigger(service: httpx.Client) -> None:
@@ -136,8 +151,22 @@ def test_raw_image_carries_its_trigger(service: httpx.Client) -> None:
     img = cv2.imdecode(np.frombuffer(resp.content, np.uint8), cv2.IMREAD_UNCHANGED)
     assert img.shape == (480, 752)
     assert code.decode(img) == int(resp.headers["X-Rigsync-Seq"])
-    rect = service.get("/rigs/sim/images/right/latest", params={"rectified": "true"})
-    assert rect.status_code == 200
+
+
+def test_rectified_views_share_their_rows(service: httpx.Client) -> None:
+    """Feature matches sit on the same row in the rectified pair, and not in
+    the raw one (the sim's lenses distort and its right camera is turned)."""
+
+    def row_offsets(rectified: bool) -> np.ndarray:
+        resp = service.get("/rigs/sim/images/pair/latest", params={"rectified": rectified})
+        img = cv2.imdecode(np.frombuffer(resp.content, np.uint8), cv2.IMREAD_UNCHANGED)
+        m = match_features(img[:, :752], img[:, 752:], detector="orb")
+        assert len(m.left) > 50
+        return np.abs(m.left[:, 1] - m.right[:, 1])
+
+    rectified, raw = row_offsets(True), row_offsets(False)
+    assert np.median(rectified) < 0.3
+    assert np.percentile(raw, 90) > 1.0
 
 
 def test_unknown_rig_is_404_naming_the_rigs(service: httpx.Client) -> None:
@@ -169,17 +198,41 @@ def test_obstacles_on_request(service: httpx.Client) -> None:
     assert doc["persisted"] is False  # obstacle thread off: clustered on request
     assert doc["nearest"]["range_m"] == pytest.approx(BOX_M, rel=0.03)
     assert doc["obstacles"][0]["bearing_deg"] > 0
-    assert doc["avoidance"]["action"] in ("steer", "stop", "reverse_and_turn")
+    # the box (4 m) is past the stop distance; the wall at 12 m is nearer than the
+    # clear range (half of range_max 30 m) up to acos(12/15) = 36.9 deg off the
+    # axis, so the free sectors are the 5.1 deg at each edge of the 84 deg field
+    # (3.3 to 7.1 deg with the 2.5 % depth error at 15 m): too narrow to steer
+    # into (free_sector_min_deg 10)
+    hint = doc["avoidance"]
+    assert hint["action"] == "stop"
+    assert hint["nearest_m"] == pytest.approx(BOX_M, rel=0.03)
+    assert 3.3 <= hint["widest_sector_deg"] <= 7.1
 
 
-def test_openapi_documents_the_api(service: httpx.Client) -> None:
+def test_openapi_documents_every_route(service: httpx.Client) -> None:
+    """Every route has a model (JSON) or a media type (images) for its answer."""
     paths = service.get("/openapi.json").json()["paths"]
-    for p in (
-        "/health",
-        "/rigs",
-        "/rigs/{rig}",
-        "/rigs/{rig}/scans/latest",
-        "/rigs/{rig}/depth/latest",
-    ):
-        assert p in paths
-    assert math.isfinite(service.get("/health").json()["uptime_s"])
+    images = {"/rigs/{rig}/depth/latest", "/rigs/{rig}/images/{side}/latest"}
+    models = {
+        "/": "Index",
+        "/health": "Health",
+        "/rigs/{rig}": "RigDetail",
+        "/rigs/{rig}/scans/latest": "Scans",
+        "/rigs/{rig}/obstacles/latest": "ObstaclesLatest",
+    }
+    assert set(paths) == images | set(models) | {"/rigs"}
+    for path, model in models.items():
+        schema = paths[path]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
+        assert schema == {"$ref": f"#/components/schemas/{model}"}, path
+    rigs = paths["/rigs"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
+    assert rigs["items"] == {"$ref": "#/components/schemas/RigSummary"}
+    for path in images:
+        assert set(paths[path]["get"]["responses"]["200"]["content"]) == {"image/png"}
+
+
+def test_uptime_counts_up(service: httpx.Client) -> None:
+    first = service.get("/health").json()["uptime_s"]
+    time.sleep(0.2)
+    second = service.get("/health").json()["uptime_s"]
+    assert second - first >= 0.2
+    assert 0.0 < first < time.monotonic() - STARTED
