@@ -75,6 +75,19 @@ class ObstaclesConfig(ObstacleParams):
         return v
 
 
+class AutorectConfig(BaseModel):
+    """Automatic re-rectification of a running rig: when the live row error of
+    feature matches (``rectification_error_px``) exceeds ``apply_above_px``,
+    a corrected rotation of the right camera is fitted to the newest pair and
+    its maps swapped in between two pairs (logged, counted, and the figures
+    before and after shown in ``/rigs/{rig}``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    apply_above_px: Annotated[float, Field(gt=0.0, le=50.0)] = 0.5
+    check_s: Annotated[float, Field(ge=0.5, le=3600.0)] = 10.0  # how often the rows are checked
+
+
 class _RigBase(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -93,6 +106,7 @@ class _RigBase(BaseModel):
     roi: Roi | None = Field(default=None, validate_default=True)
     scan: ScanParams = Field(default_factory=ScanParams)
     obstacles: ObstaclesConfig = Field(default_factory=ObstaclesConfig)
+    autorect: AutorectConfig | None = None  # off: the row error is only measured
 
     @property
     def image_size(self) -> tuple[int, int]:
