@@ -3,32 +3,11 @@
 from __future__ import annotations
 
 from pydantic import BaseModel, Field
+from rigsync.depth.scans import LaserScanMessage, Stamp
 
 
-class Stamp(BaseModel):
-    sec: int
-    nanosec: int
-
-
-class Header(BaseModel):
-    stamp: Stamp
-    frame_id: str
-
-
-class LaserScan(BaseModel):
-    """sensor_msgs/LaserScan. ``ranges`` follow REP 117 inside rigsync; in JSON
-    every non-finite range (too close, too far, invalid) is ``null``."""
-
-    header: Header
-    angle_min: float = Field(description="radians, first ray (rightmost / lowest)")
-    angle_max: float
-    angle_increment: float
-    time_increment: float
-    scan_time: float
-    range_min: float
-    range_max: float
-    ranges: list[float | None]
-    intensities: list[float | None]
+class LaserScan(LaserScanMessage):
+    """sensor_msgs/LaserScan, as depth/scans.py defines its JSON form."""
 
 
 class Provenance(BaseModel):
@@ -70,7 +49,10 @@ class Obstacle(BaseModel):
 
 
 class Avoidance(BaseModel):
-    action: str = Field(description="clear | steer | stop | reverse_and_turn | unknown")
+    """The hint of depth.obstacles.avoidance_hint; the keys beside ``action``
+    depend on it (``reason`` for ``unknown``)."""
+
+    action: str = Field(description="steer | stop | reverse_and_turn | unknown")
 
     model_config = {"extra": "allow"}
 
@@ -109,20 +91,6 @@ class Health(BaseModel):
     rigs: dict[str, str]
 
 
-class ThreadError(BaseModel):
-    stage: str = Field(description="the thread or stage that raised")
-    error: str
-    type: str = Field(description="the exception's class")
-    at: str = Field(description="ISO 8601, UTC")
-    age_s: float
-
-
-class ThreadErrors(BaseModel):
-    counts: dict[str, int] = Field(description="unexpected exceptions per thread or stage")
-    total: int
-    last: ThreadError | None
-
-
 class RigDetail(RigSummary):
     image_size: tuple[int, int]
     roi: tuple[int, int, int, int] | None
@@ -142,4 +110,3 @@ class RigDetail(RigSummary):
         description="automatic re-rectification: threshold, corrections applied, and the "
         "row error before and after the last one"
     )
-    threads: ThreadErrors = Field(description="the manager's own threads (watchers)")

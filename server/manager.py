@@ -35,7 +35,6 @@ from rigsync.depth.pipeline import Pipeline, Result
 from rigsync.drivers.base import Camera, DeviceError, Trigger, now_ns
 from rigsync.drivers.registry import open_camera, open_trigger
 from rigsync.drivers.sim import SimCamera, SimWorld
-from rigsync.sync.errors import ThreadErrors
 from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigRuntime
 
@@ -125,7 +124,7 @@ def detect_in(
     found = obstacles_from_depth(latest.result.depth_roi, r.fx, r.fy, r.cx - x, r.cy - y, params)
     if tracker is not None:
         found = tracker.update(found)
-    hint = hint_for(latest.result.horizontal, params)
+    hint = hint_for(latest.result.horizontal, params, blind=latest.result.blind)
     return ObstacleReport(
         latest.seq, latest.stamp_ns, found, hint, tracker is not None, latest.published
     )
@@ -160,10 +159,10 @@ class ManagedRig:
         self.rectification_at: float | None = None
         self.autorect_applied = 0
         self.autorect_last: dict[str, object] | None = None
+        self.autorect_at: float | None = None  # monotonic time of the last correction
         self._stop = threading.Event()
         self._threads: dict[str, threading.Thread] = {}
         self._threads_lock = threading.Lock()
-        self.thread_errors = ThreadErrors(self.name)  # the watchers' own
         self.obstacles: ObstacleReport | None = None
         self._obstacles_new = threading.Condition()
         self._obstacles_asked = threading.Event()
@@ -266,6 +265,8 @@ class ManagedRig:
         ``/rigs/{rig}``, and the thread carries on (backing off while the same
         error repeats): a watcher never dies of one bad pair."""
         name = f"{self.name}-{role}"
+        assert self.runtime is not None
+        errors = self.runtime.errors  # one error log per rig, shown in /rigs/{rig}
 
         def run() -> None:
             if lowest:
@@ -273,10 +274,10 @@ class ManagedRig:
             while not self._stop.wait(wait()):
                 try:
                     step()
-                except Exception as exc:  # logged, counted and shown by record()
-                    self._stop.wait(self.thread_errors.record(role, exc))
+                except Exception as exc:  # logged, and counted beside the runtime's own
+                    self._stop.wait(errors.record(role, exc))
                 else:
-                    self.thread_errors.ok(role)
+                    errors.ok(role)
 
         thread = threading.Thread(target=run, name=name, daemon=True)
         with self._threads_lock:
@@ -364,7 +365,7 @@ class ManagedRig:
         A check costs 0.6 s of CPU (SIFT on both full views); at normal
         priority it held the pipeline up long enough to drop pairs, so this
         thread runs at the lowest priority and takes only idle time."""
-        auto = getattr(self.config, "autorect", None)
+        auto = self.config.autorect
         latest, pipeline = self._latest, self.pipeline
         if latest is None or pipeline is None:
             self._next_check_s = 1.0
@@ -393,6 +394,7 @@ class ManagedRig:
         if applied:
             self.set_calibration(corrected)
             self.autorect_applied += 1
+            self.autorect_at = time.monotonic()
             self._next_check_s = min(self._next_check_s, 2.0)  # measure the result soon
             log.info(
                 "rig %s: re-rectified: row error %.3f -> %.3f px (right camera turned %s deg)",
@@ -410,7 +412,7 @@ class ManagedRig:
             )
 
     def autorect_status(self) -> dict[str, object] | None:
-        auto = getattr(self.config, "autorect", None)
+        auto = self.config.autorect
         if auto is None:
             return None
         return {

@@ -3,7 +3,7 @@ the faults they inject. Defaults describe the UAV rig's test scene."""
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -106,3 +106,6 @@ class SimConfig(BaseModel):
     gain_drift_per_s: Annotated[float, Field(ge=0.0, le=100.0)] = 0.0
     disconnect_left_at_s: Annotated[float, Field(ge=0.0)] | None = None
     disconnect_for_s: Annotated[float, Field(gt=0.0)] = 2.0
+    cover_side: Literal["left", "right"] = "left"  # a lens covered: black frames, still streaming
+    cover_at_s: Annotated[float, Field(ge=0.0)] | None = None
+    cover_for_s: Annotated[float, Field(gt=0.0)] = 2.0

@@ -198,6 +198,13 @@ class SimWorld:
             side == "left" and at is not None and at <= scene_t < at + self.config.disconnect_for_s
         )
 
+    def covered(self, side: str, scene_t: float) -> bool:
+        """The lens of ``side`` is covered (a hand, a lens cap, mud): the
+        camera keeps streaming, but sees no light."""
+        cfg = self.config
+        at = cfg.cover_at_s
+        return side == cfg.cover_side and at is not None and at <= scene_t < at + cfg.cover_for_s
+
     def rng(self, *key: int) -> np.random.Generator:
         return np.random.default_rng([self.config.seed, *key])
 
@@ -415,7 +422,7 @@ class SimCamera(CameraBase):
         scale *= (
             world.illumination(scene_t, self._base_gain) * self._exposure_ms / self._exposure_ref_ms
         )
-        signal = radiance * np.float32(scale)
+        signal = radiance * np.float32(0.0 if world.covered(self.side, scene_t) else scale)
         if world.config.noise_std > 0.0:
             # OpenCV's generator is per thread and 4x faster than numpy's here;
             # seeding it per (seed, camera, trigger) keeps every image reproducible

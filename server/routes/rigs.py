@@ -63,5 +63,4 @@ def rig_detail(rig: RigDep) -> dict[str, object]:
             rig.rectification.error_px if rig.rectification is not None else None
         ),
         "autorect": rig.autorect_status(),
-        "threads": rig.thread_errors.as_dict(),
     }

@@ -5,13 +5,20 @@ split the cores."""
 from __future__ import annotations
 
 import os
+import threading
 import time
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from rigsync.calibration.io import save_calibration
+from rigsync.calibration.model import StereoCalibration
+from rigsync.drivers.sim import SimConfig, stereo_geometry
 from rigsync.server.app import create_app
 from rigsync.server.config import ConfigFile, SimRig, UEyePairRig
-from rigsync.server.manager import ManagedRig, worker_cores
+from rigsync.server.manager import ManagedRig, detect_in, worker_cores
+
+from tests.waiting import wait_until
 
 
 def test_rig_without_drivers_fails_alone() -> None:
@@ -93,3 +100,213 @@ def test_rig_workers_split_the_cores_between_them(monkeypatch: pytest.MonkeyPatc
         assert managed.pipeline is not None and managed.pipeline.matcher.strips == 2
     finally:
         managed.stop()
+
+
+def offset_ns() -> int:
+    return time.time_ns() - time.monotonic_ns()
+
+
+def box_depth(managed: ManagedRig) -> float:
+    """Median depth of the box's middle in the newest result (it spans rows
+    about 110..370 and columns 290..470 of the rectified 752x480 view)."""
+    latest = managed.latest
+    assert latest is not None
+    patch = latest.result.depth[200:280, 330:420]
+    return float(np.nanmedian(patch[np.isfinite(patch) & (patch > 0)]))
+
+
+def test_autorect_turns_the_maps_back_in_a_running_rig(tmp_path) -> None:
+    """The right camera turned 0.3 deg about x after calibration: rows 2 px
+    apart. With autorect the rig fits the turn back from its own pairs and
+    swaps the maps without stopping."""
+    truth = SimConfig()
+    calib = tmp_path / "calib.yaml"
+    save_calibration(
+        calib, StereoCalibration.of_geometry(stereo_geometry(truth, 752, 480), source="before")
+    )
+    rx, ry, rz = truth.right_rotation_deg
+    rig = SimRig(
+        name="knock",
+        kind="sim",
+        calibration=calib,
+        sim={"right_rotation_deg": (rx + 0.3, ry, rz)},
+        autorect={"apply_above_px": 0.5, "check_s": 1.0},
+    )
+    managed = ManagedRig(rig, offset_ns())
+    managed.start()
+    try:
+        first = wait_until(lambda: managed.rectification, 60, "a first row check")
+        assert first.error_px > 1.0  # 0.3 deg at f = 418 px: 2.2 px
+        wait_until(lambda: managed.autorect_applied, 60, "a correction")
+        applied_at = managed.autorect_at
+        assert managed.autorect_last["before"]["error_px"] > 1.0
+        assert managed.autorect_last["after"]["error_px"] < 0.1
+        wait_until(
+            lambda: managed.rectification_at > applied_at, 60, "a row check after the correction"
+        )
+        assert managed.rectification.error_px < 0.1
+        assert managed.state == "running" and managed.runtime.state.value == "running"
+        seq = managed.latest.seq
+        wait_until(lambda: managed.latest.seq > seq + 2, 10, "pairs on the new maps")
+        assert box_depth(managed) == pytest.approx(4.0, rel=0.01)
+        assert managed.autorect_applied == 1  # once corrected, it stays below the threshold
+    finally:
+        managed.stop()
+
+
+def test_without_autorect_a_turned_camera_is_only_measured(tmp_path) -> None:
+    truth = SimConfig()
+    calib = tmp_path / "calib.yaml"
+    save_calibration(calib, StereoCalibration.of_geometry(stereo_geometry(truth, 752, 480)))
+    rx, ry, rz = truth.right_rotation_deg
+    rig = SimRig(
+        name="knock2", kind="sim", calibration=calib, sim={"right_rotation_deg": (rx + 0.3, ry, rz)}
+    )
+    managed = ManagedRig(rig, offset_ns())
+    managed.RECTIFICATION_CHECK_S = 1.0
+    managed.start()
+    try:
+        found = wait_until(lambda: managed.rectification, 60, "a row check")
+        assert found.error_px > 1.0
+        assert managed.autorect_status() is None and managed.autorect_applied == 0
+    finally:
+        managed.stop()
+
+
+def test_a_failing_watcher_is_counted_shown_and_carries_on(monkeypatch) -> None:
+    """An exception in the obstacle thread is logged, counted and shown with
+    its time in /rigs/{rig}; the thread goes on and reports again."""
+    from rigsync.server import manager as manager_module
+
+    real = manager_module.detect_in
+    calls = {"n": 0}
+
+    def flaky(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] <= 2:
+            raise RuntimeError("injected clustering failure")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(manager_module, "detect_in", flaky)
+    config = ConfigFile(rigs=[SimRig(name="flaky", kind="sim", obstacles={"enabled": True})])
+    with TestClient(create_app(config)) as client:
+        managed = client.app.state.manager.get("flaky")
+        wait_until(lambda: managed.obstacles is not None, 60, "a report after the failures")
+        detail = client.get("/rigs/flaky").json()
+        threads = detail["health"]["errors"]
+        assert threads["counts"] == {"obstacles": 2}
+        assert threads["last"]["stage"] == "obstacles"
+        assert threads["last"]["error"] == "injected clustering failure"
+        assert threads["last"]["type"] == "RuntimeError"
+        assert threads["last"]["age_s"] >= 0.0
+        assert detail["state"] == "running"  # the thread lives on
+
+
+def test_obstacles_are_clustered_once_per_pair_for_any_number_of_clients(monkeypatch) -> None:
+    from rigsync.server import manager as manager_module
+
+    real = manager_module.detect_in
+    clustered: list[int] = []
+
+    def counting(latest, *args, **kwargs):
+        clustered.append(latest.seq)
+        return real(latest, *args, **kwargs)
+
+    monkeypatch.setattr(manager_module, "detect_in", counting)
+    config = ConfigFile(rigs=[SimRig(name="many", kind="sim")])
+    with TestClient(create_app(config)) as client:
+        wait_until(lambda: client.get("/rigs/many/scans/latest").status_code == 200, 60, "a pair")
+        answers: list[dict] = []
+
+        def poll() -> None:
+            for _ in range(5):
+                answers.append(client.get("/rigs/many/obstacles/latest").json())
+
+        threads = [threading.Thread(target=poll) for _ in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    assert len(answers) == 40 and all(a["nearest"] is not None for a in answers)
+    assert len(clustered) == len(set(clustered))  # no pair clustered twice
+    assert len(clustered) < len(answers)
+    assert {a["seq"] for a in answers} <= set(clustered)
+
+
+def test_results_read_stale_once_the_rig_stops_producing() -> None:
+    config = ConfigFile(rigs=[SimRig(name="stale", kind="sim")])
+    with TestClient(create_app(config)) as client:
+        wait_until(lambda: client.get("/rigs/stale/scans/latest").status_code == 200, 60, "a pair")
+        fresh = client.get("/rigs/stale/scans/latest").json()
+        assert fresh["stale"] is False
+        managed = client.app.state.manager.get("stale")
+        managed.runtime.stop()  # the service keeps serving the last result
+        doc = wait_until(
+            lambda: (d := client.get("/rigs/stale/scans/latest").json())["stale"] and d,
+            10,
+            "the last scan to read stale",
+        )
+        assert doc["age_s"] > managed.stale_after_s()
+        depth = client.get("/rigs/stale/depth/latest")
+        assert depth.headers["X-Rigsync-Stale"] == "true"
+        assert float(depth.headers["X-Rigsync-Age-Ms"]) > 1e3 * managed.stale_after_s()
+
+
+def test_stop_names_the_threads_that_did_not_end(monkeypatch) -> None:
+    from rigsync.server import manager as manager_module
+
+    release = threading.Event()
+
+    def stuck(*args, **kwargs):
+        release.wait(30)
+        raise RuntimeError("released")
+
+    monkeypatch.setattr(manager_module, "detect_in", stuck)
+    monkeypatch.setattr(ManagedRig, "JOIN_S", 0.5)
+    managed = ManagedRig(SimRig(name="stuck", kind="sim", obstacles={"enabled": True}), offset_ns())
+    managed.start()
+    try:
+        wait_until(lambda: managed.latest is not None, 60, "a pair")
+        time_limit = time.monotonic() + 10
+        while time.monotonic() < time_limit and not any(
+            t.name == "stuck-obstacles" for t in threading.enumerate()
+        ):
+            time.sleep(0.05)
+    finally:
+        not_ended = managed.stop()
+        release.set()
+    assert not_ended == ["stuck-obstacles"]
+    assert managed.stuck_threads == ["stuck-obstacles"]
+
+
+def test_a_covered_camera_degrades_the_rig_and_reads_as_unknown() -> None:
+    """The left lens covered for 2 s: while it is, the rig is degraded with the
+    reason, its scans hold no ranges and the hint says unknown, never free
+    space; uncovered, the rig runs and sees the box again."""
+    rig = SimRig(name="cover", kind="sim", sim={"cover_at_s": 3.0, "cover_for_s": 2.0})
+    config = ConfigFile(rigs=[rig])
+    with TestClient(create_app(config)) as client:
+        managed = client.app.state.manager.get("cover")
+        wait_until(lambda: managed.state == "running", 60, "the rig running")
+        blind = wait_until(
+            lambda: (latest := managed.latest) is not None and latest.result.blind and latest,
+            60,
+            "a blind pair",
+        )
+        assert blind.result.blind.startswith("left view uniform")
+        assert np.isnan(blind.result.horizontal.ranges).all()
+        assert np.isnan(blind.result.vertical.ranges).all()
+        report = detect_in(blind, managed.pipeline, rig.obstacles, None)
+        assert report.obstacles == [] and report.avoidance["action"] == "unknown"
+        detail = wait_until(
+            lambda: (d := client.get("/rigs/cover").json())["blind"] and d,
+            10,
+            "/rigs/cover showing a blind pair",
+        )
+        assert detail["state"] == "degraded"
+        assert f"no information in the newest pair: {detail['blind']}" in detail["reason"]
+        wait_until(lambda: managed.state == "running", 30, "the rig running again")
+        scans = client.get("/rigs/cover/scans/latest").json()
+        assert scans["blind"] is None
+        near = [r for r in scans["horizontal"]["ranges"] if r is not None]
+        assert min(near) == pytest.approx(4.0, rel=0.03)
