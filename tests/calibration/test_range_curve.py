@@ -3,6 +3,8 @@ double exponential recovered from samples, files, CSV input, NaN handling."""
 
 from __future__ import annotations
 
+import re
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +18,7 @@ from rigsync.calibration.range_curve import (
     read_points_csv,
     save_range_curve,
 )
+from scipy.optimize import curve_fit, minimize_scalar
 
 from .edits import edited_file_error
 
@@ -33,26 +36,149 @@ def pano_curve() -> RangeCurve:
     return fit_range_curve(PANO_DISPARITY, PANO_RANGE, "inverse")
 
 
+# --------------------------------------------------------------------------- optimality
+# The fit minimises the sum of squared range errors in metres (least squares
+# in metres, fit_range_curve's docstring). These helpers judge a returned
+# optimum by that loss alone, with the models written out again here, so they
+# hold for any correct fit and fail for one that stops short or minimises
+# something else.
+
+
+def inverse(d: np.ndarray, a: float, d0: float) -> np.ndarray:
+    return a / (d - d0)
+
+
+def double_exp(x: np.ndarray, a: float, b: float, c: float, d: float) -> np.ndarray:
+    return a * np.exp(b * x) + c * np.exp(d * x)
+
+
+Model = Callable[..., np.ndarray]
+
+
+def sse(model: Model, x: np.ndarray, z: np.ndarray, params: Sequence[float]) -> float:
+    return float(np.sum((z - model(x, *params)) ** 2))
+
+
+def gradient_cosines(
+    model: Model, x: np.ndarray, z: np.ndarray, params: Sequence[float]
+) -> np.ndarray:
+    """Per parameter, |J_i . r| / (|J_i| |r|): the loss's gradient, -2 J^T r,
+    relative to its scale, with J_i the model's derivative by central finite
+    differences. Zero at an interior least-squares optimum (the normal
+    equations), whatever the units of the parameter or the size of the loss."""
+    p = np.asarray(params, dtype=np.float64)
+    r = z - model(x, *p)
+    out = []
+    for i in range(p.size):
+        step = np.zeros_like(p)
+        step[i] = 1e-6 * max(abs(p[i]), 1e-12)
+        J = (model(x, *(p + step)) - model(x, *(p - step))) / (2 * step[i])
+        out.append(abs(J @ r) / (np.linalg.norm(J) * np.linalg.norm(r)))
+    return np.array(out)
+
+
+def lowered_by(
+    model: Model, x: np.ndarray, z: np.ndarray, params: Sequence[float]
+) -> list[tuple[int, float]]:
+    """The (parameter index, relative step) pairs whose step, taken on its
+    own in either direction, lowers the loss below its value at ``params``."""
+    p = np.asarray(params, dtype=np.float64)
+    at = sse(model, x, z, p)
+    lowered = []
+    for i in range(p.size):
+        for rel in (1e-2, 1e-3, 1e-4, -1e-4, -1e-3, -1e-2):
+            q = p.copy()
+            q[i] += rel * abs(p[i])
+            if sse(model, x, z, q) < at * (1 - 1e-12):
+                lowered.append((i, rel))
+    return lowered
+
+
+def assert_least_squares_optimum(
+    model: Model, x: np.ndarray, z: np.ndarray, params: Sequence[float]
+) -> None:
+    assert np.all(gradient_cosines(model, x, z, params) < 1e-6)
+    assert lowered_by(model, x, z, params) == []
+
+
+def reference_inverse_fit(d: np.ndarray, z: np.ndarray) -> tuple[float, float]:
+    """The inverse model's least-squares optimum found without curve_fit.
+
+    For a fixed d0 the model is linear in a, so the best a has a closed form
+    and the loss becomes a function of d0 alone (variable projection). That
+    profile is scanned on a fine grid over every d0 below the smallest
+    disparity (the range the model is defined on) and its minimum refined."""
+
+    def best_a(d0: float) -> float:
+        g = 1.0 / (d - d0)
+        return float(g @ z / (g @ g))
+
+    def profile(d0: float) -> float:
+        return sse(inverse, d, z, (best_a(d0), d0))
+
+    grid = np.linspace(d.min() - 50 * np.ptp(d), d.min() - 1e-3, 20001)
+    k = int(np.argmin([profile(t) for t in grid]))
+    assert 0 < k < grid.size - 1, "the profile's minimum is at the edge of the scan"
+    d0 = float(minimize_scalar(profile, bracket=tuple(grid[k - 1 : k + 2]), tol=1e-12).x)
+    return best_a(d0), d0
+
+
+def reference_double_exp_fit(
+    x: np.ndarray, z: np.ndarray, starts: Sequence[Sequence[float]]
+) -> tuple[float, ...]:
+    """The lowest-loss curve_fit (Levenberg-Marquardt, in raw x) from ``starts``."""
+    fits = [curve_fit(double_exp, x, z, p0=list(s), maxfev=20000)[0] for s in starts]
+    return tuple(min(fits, key=lambda p: sse(double_exp, x, z, p)))
+
+
 # --------------------------------------------------------------------------- panoramic
 
 
 def test_inverse_fit_to_the_panoramic_reference_points() -> None:
     curve = pano_curve()
-    a, d0 = curve.params
     assert curve.model == "inverse" and curve.param_names == ("a", "d0")
-    assert a == pytest.approx(303.685, abs=0.01)
-    assert d0 == pytest.approx(78.589, abs=0.01)
-    # The six points themselves fit well: rms about 0.1 m, worst 0.19 m (197 px).
-    assert curve.rms_m == pytest.approx(0.0984, abs=1e-3)
-    assert curve.max_abs_residual_m == pytest.approx(0.1853, abs=1e-3)
-    np.testing.assert_allclose(
-        curve.residuals_m, [0.0066, -0.0312, -0.0110, -0.0062, 0.1853, -0.1500], atol=1e-3
-    )
+    # The least-squares optimum: no gradient, no step that lowers the loss,
+    # and the optimum an independent search finds.
+    assert_least_squares_optimum(inverse, PANO_DISPARITY, PANO_RANGE, curve.params)
+    ref = reference_inverse_fit(PANO_DISPARITY, PANO_RANGE)
+    np.testing.assert_allclose(curve.params, ref, rtol=1e-6)
+    # Residuals are measured minus predicted at those parameters, rms and max of them.
+    ref_residuals = PANO_RANGE - inverse(PANO_DISPARITY, *ref)
+    np.testing.assert_allclose(curve.residuals_m, ref_residuals, atol=1e-6)
+    assert curve.rms_m == pytest.approx(np.sqrt(np.mean(ref_residuals**2)), abs=1e-6)
+    assert curve.max_abs_residual_m == pytest.approx(np.abs(ref_residuals).max(), abs=1e-6)
     assert (curve.disparity_min, curve.disparity_max) == (135.0, 216.0)
     # Least squares in metres beats the linear 1/z start it began from.
     slope, intercept = np.polyfit(PANO_DISPARITY, 1 / PANO_RANGE, 1)
     start = (1 / slope) / (PANO_DISPARITY + intercept / slope)
     assert curve.rms_m < np.sqrt(np.mean((PANO_RANGE - start) ** 2))
+
+
+def test_optimality_checks_reject_the_linear_start() -> None:
+    """Control: the 1/z line's parameters, a fit that minimises the error in
+    1/range rather than in metres, fail both checks the fits are held to."""
+    slope, intercept = np.polyfit(PANO_DISPARITY, 1 / PANO_RANGE, 1)
+    start = (1 / slope, -intercept / slope)
+    assert np.all(gradient_cosines(inverse, PANO_DISPARITY, PANO_RANGE, start) > 0.1)
+    assert lowered_by(inverse, PANO_DISPARITY, PANO_RANGE, start) != []
+
+
+def test_inverse_recovers_noise_free_points() -> None:
+    """Points on a known curve, in no particular order: the fit returns that curve."""
+    d = np.random.default_rng(4).permutation(np.linspace(110.0, 230.0, 9))
+    curve = fit_range_curve(d, inverse(d, 300.0, 80.0), "inverse")
+    np.testing.assert_allclose(curve.params, (300.0, 80.0), rtol=1e-6)
+    assert curve.rms_m < 1e-9
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_inverse_fit_is_the_optimum_on_noisy_points(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    d = np.linspace(110.0, 230.0, 12)
+    z = inverse(d, 300.0, 80.0) + rng.normal(0.0, 0.05, d.size)
+    curve = fit_range_curve(d, z, "inverse")
+    assert_least_squares_optimum(inverse, d, z, curve.params)
+    np.testing.assert_allclose(curve.params, reference_inverse_fit(d, z), rtol=1e-6)
 
 
 def test_panoramic_test_scene_cannot_meet_the_sources_error_bound() -> None:
@@ -68,10 +194,12 @@ def test_panoramic_test_scene_cannot_meet_the_sources_error_bound() -> None:
     measured instead of the source's bound.
     """
     curve = pano_curve()
+    ref = reference_inverse_fit(PANO_DISPARITY, PANO_RANGE)
     predicted = curve.range_m(SCENE_DISPARITY)
-    np.testing.assert_allclose(predicted, [6.273, 4.945, 5.481, 9.986, 5.907], atol=2e-3)
+    np.testing.assert_allclose(predicted, inverse(SCENE_DISPARITY, *ref), atol=1e-5)
     errors = np.abs(curve.residuals_for(SCENE_DISPARITY, SCENE_RANGE))
-    np.testing.assert_allclose(errors, [2.093, 1.525, 1.961, 5.696, 2.277], atol=2e-3)
+    np.testing.assert_allclose(errors, np.abs(SCENE_RANGE - predicted), atol=1e-12)
+    assert np.all(predicted > SCENE_RANGE)  # every scene point predicted too far
     assert errors.max() <= 5.70  # measured bound (109 px, far below the fitted 135 px)
     assert errors.mean() == pytest.approx(2.710, abs=2e-3)
     assert np.all(errors > SOURCE_MAX_ERROR_M)  # every point misses the source's bound
@@ -134,6 +262,28 @@ def test_double_exp_recovers_the_curve_from_noisy_samples(seed: int) -> None:
     _, b, _, d = curve.params
     assert b <= d  # canonical order: the fast-decaying term first
     assert b == pytest.approx(-0.03, rel=0.25) and d == pytest.approx(-0.0056, rel=0.25)
+    # The least-squares optimum, and no worse than an independent fit from
+    # the truth and from starts 20 % off it; the same curve as that fit.
+    assert_least_squares_optimum(double_exp, x, z, curve.params)
+    a, b, c, d = TRUE_DOUBLE_EXP
+    starts = [
+        TRUE_DOUBLE_EXP,
+        (1.2 * a, 0.8 * b, 0.8 * c, 1.2 * d),
+        (0.8 * a, 1.2 * b, 1.2 * c, 0.8 * d),
+    ]
+    ref = reference_double_exp_fit(x, z, starts)
+    assert sse(double_exp, x, z, curve.params) <= sse(double_exp, x, z, ref) * (1 + 1e-9)
+    np.testing.assert_allclose(curve.range_m(grid), double_exp(grid, *ref), atol=1e-6)
+
+
+def test_optimality_checks_reject_the_true_double_exp_on_noisy_samples() -> None:
+    """Control: on noisy samples the true parameters are not the least-squares
+    optimum, and both checks say so."""
+    rng = np.random.default_rng(0)
+    x = np.linspace(30, 250, 25)
+    z = true_double_exp(x) + rng.normal(0.0, 0.01, x.size)
+    assert np.max(gradient_cosines(double_exp, x, z, TRUE_DOUBLE_EXP)) > 0.01
+    assert lowered_by(double_exp, x, z, TRUE_DOUBLE_EXP) != []
 
 
 def test_double_exp_fits_unsorted_points_the_same() -> None:
@@ -177,9 +327,23 @@ def test_double_exp_range_m_nan_and_non_positive() -> None:
 
 
 def test_report_lists_params_and_residuals() -> None:
+    """The report's figures, read back from its text, are the optimum's."""
     text = pano_curve().report()
-    assert "inverse" in text and "a = 303.685" in text and "d0 = 78.5887" in text
-    assert "rms residual 0.0984 m" in text and "+0.1853" in text
+    assert "range curve: inverse (z = a / (d - d0))" in text
+    a, d0 = reference_inverse_fit(PANO_DISPARITY, PANO_RANGE)
+    residuals = PANO_RANGE - inverse(PANO_DISPARITY, a, d0)
+    number = r"([-+]?[0-9.]+(?:e[-+]?[0-9]+)?)"
+    shown = re.search(rf"a = {number}, d0 = {number}", text)
+    assert shown is not None, text
+    assert float(shown[1]) == pytest.approx(a, rel=1e-5)
+    assert float(shown[2]) == pytest.approx(d0, rel=1e-5)
+    rms = re.search(rf"rms residual {number} m, max \|residual\| {number} m", text)
+    assert rms is not None, text
+    assert float(rms[1]) == pytest.approx(np.sqrt(np.mean(residuals**2)), abs=5e-5)
+    assert float(rms[2]) == pytest.approx(np.abs(residuals).max(), abs=5e-5)
+    listed = text.split("residuals (measured - predicted, m): ")[1].split(", ")
+    np.testing.assert_allclose([float(r) for r in listed], residuals, atol=5e-5)
+    assert all(r[0] in "+-" for r in listed)  # signed, so the direction of each error shows
 
 
 # --------------------------------------------------------------------------- fit errors
