@@ -78,3 +78,16 @@ def test_calibration_benchmark_compares_with_opencv_and_the_truth() -> None:
     assert abs(report["rigsync"]["vs_truth"]["baseline_pct"]) < 0.5
     assert report["opencv_stereo_calib_sample"]["views_used"] > 0
     assert report["ratio_rms"] > 0
+
+
+def test_service_clients_benchmark_reports_each_phase() -> None:
+    endpoints = ["/rigs/sim/obstacles/latest", "/rigs/sim/scans/latest"]
+    report = run(
+        "service_clients.py", "--clients", "2", "--seconds", "1", "--endpoints", *endpoints
+    )
+    assert positive(report["idle_pairs_per_s"])
+    assert [p["endpoint"] for p in report["phases"]] == endpoints
+    for p in report["phases"]:
+        assert p["clients"] == 2 and p["failed"] == 0
+        assert positive(p["requests_per_s"]) and positive(p["pairs_per_s"])
+        assert p["ratio_to_idle"] == pytest.approx(p["pairs_per_s"] / report["idle_pairs_per_s"])
