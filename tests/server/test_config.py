@@ -132,8 +132,7 @@ CASES = [
         "colour: red",
         "sim",
         False,
-        "4: rigs[0].colour: unknown key; expected one of: kind, name, cameras, calibration, "
-        "range_curve, trigger, matcher, roi, scan, obstacles, sim",
+        "4: rigs[0].colour: unknown key; expected one of: " + ", ".join(SimRig.model_fields),
     ),
     (
         "trigger: {port: 'sim://', rate_hz: 30}",
