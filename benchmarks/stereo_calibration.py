@@ -32,14 +32,14 @@ from rigsync.calibration.stereo import (
     rectified_row_error,
 )
 from rigsync.drivers.sim import SimConfig, stereo_geometry
-from rigsync.drivers.sim.board import Board, BoardRenderer, board_poses, render_pair
+from rigsync.drivers.sim.board import BoardRenderer, board_poses, render_pair
 from rigsync.drivers.sim.scene import undistort_points
 from rigsync.server.files import read_image
 
 
 def synthetic(views: int, seed: int, spread: float = 1.0):
     g = stereo_geometry(SimConfig(), 752, 480)
-    board = Board(9, 6, 0.06)
+    board = BoardSpec(9, 6, 0.06)
     renderers = (BoardRenderer(g.left), BoardRenderer(g.right))
     distance = (0.6, 1.4) if spread >= 1.0 else (1.2, 1.8)
     poses = board_poses(
@@ -50,7 +50,7 @@ def synthetic(views: int, seed: int, spread: float = 1.0):
         for k, pose in enumerate(poses)
     ]
     truth = StereoCalibration.of_geometry(g)
-    return images, truth, BoardSpec(9, 6, 0.06)
+    return images, truth, board
 
 
 def from_files(left: str, right: str, scale: float = 1.0):

@@ -1,6 +1,7 @@
 """Finding the calibration board in an image, or saying why not.
 
-Chessboard inner corners ``cols x rows`` with a square size in metres.
+Chessboard inner corners ``cols x rows`` with a square size in metres
+(:class:`rigsync.drivers.board.Board`, named ``BoardSpec`` here).
 ``findChessboardCornersSB`` (the sector-based detector: more robust and more
 accurate) is tried first; the classic detector refined with ``cornerSubPix``
 is the fallback. A view that cannot be used says why: the board is not there,
@@ -9,42 +10,15 @@ only part of it is in view, or it is too blurred to locate corners well.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from rigsync.drivers.board import Board
 
-
-@dataclass(frozen=True)
-class BoardSpec:
-    cols: int  # inner corners along the board's width
-    rows: int
-    square_m: float
-
-    def __post_init__(self) -> None:
-        if self.cols < 2 or self.rows < 2:
-            raise ValueError(f"board needs at least 2x2 inner corners, got {self.cols}x{self.rows}")
-        if not self.square_m > 0:
-            raise ValueError(f"square size must be positive, got {self.square_m}")
-
-    @classmethod
-    def parse(cls, text: str, square_m: float) -> BoardSpec:
-        """``"9x6"`` -> 9 by 6 inner corners."""
-        m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
-        if not m:
-            raise ValueError(f"board must be COLSxROWS inner corners like 9x6, got {text!r}")
-        return cls(int(m.group(1)), int(m.group(2)), square_m)
-
-    @property
-    def size(self) -> tuple[int, int]:
-        return self.cols, self.rows
-
-    def object_points(self) -> np.ndarray:
-        """Corners in the board frame (N, 3) float32, in OpenCV's order."""
-        j, i = np.mgrid[0 : self.rows, 0 : self.cols]
-        pts = np.stack([i.ravel(), j.ravel(), np.zeros(i.size)], axis=1) * self.square_m
-        return pts.astype(np.float32)
+#: The board is described once, in drivers (the sim renders the same target
+#: that calibration detects); ``BoardSpec`` is its name here.
+BoardSpec = Board
 
 
 @dataclass(frozen=True)

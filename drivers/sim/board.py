@@ -9,56 +9,57 @@ come out anti-aliased the way a real sensor integrates them, so detected
 corners are as precise as on good real images, at a fraction of the cost of
 ray-casting the board.
 
-Board frame: x along the ``cols`` inner corners, y along the ``rows``, z into
-the board; inner corner (i, j) at (i·square, j·square, 0).
+The board itself (corners, square size, margin, frame) is
+:class:`rigsync.drivers.board.Board`, the one calibration detects; this module
+adds only what rendering needs: its printed extent on whole texels, its
+texture, the renderer and the poses.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import cache
 
 import cv2
 import numpy as np
 
+from ..board import Board
 from .scene import PinholeCamera, undistort_points
+
+__all__ = [
+    "TEXELS_PER_SQUARE",
+    "Board",
+    "BoardRenderer",
+    "board_poses",
+    "outline",
+    "pose_from",
+    "printed_extent",
+    "render_pair",
+]
 
 TEXELS_PER_SQUARE = 48
 
 
-@dataclass(frozen=True)
-class Board:
-    cols: int = 9  # inner corners along x
-    rows: int = 6  # inner corners along y
-    square_m: float = 0.06
-    margin_squares: float = 0.8  # white border around the squares
+def printed_extent(board: Board) -> tuple[float, float, float, float]:
+    """x0, y0, x1, y1 of the printed board (squares plus margin) in board
+    metres, on whole texels of the rendered texture so that every square edge
+    falls exactly on a texel boundary."""
+    a = board.square_m / TEXELS_PER_SQUARE
+    m = round((1.0 + board.margin_squares) * TEXELS_PER_SQUARE) * a
+    s = board.square_m
+    return -m, -m, (board.cols - 1) * s + m, (board.rows - 1) * s + m
 
-    def object_points(self) -> np.ndarray:
-        """Inner corners in the board frame (N, 3), row by row, as OpenCV orders them."""
-        j, i = np.mgrid[0 : self.rows, 0 : self.cols]
-        pts = np.stack([i.ravel(), j.ravel(), np.zeros(i.size)], axis=1)
-        return (pts * self.square_m).astype(np.float32)
 
-    @property
-    def extent_m(self) -> tuple[float, float, float, float]:
-        """x0, y0, x1, y1 of the printed board (squares plus margin), on whole
-        texels of the rendered texture so that every square edge falls exactly
-        on a texel boundary."""
-        a = self.square_m / TEXELS_PER_SQUARE
-        m = round((1.0 + self.margin_squares) * TEXELS_PER_SQUARE) * a
-        s = self.square_m
-        return -m, -m, (self.cols - 1) * s + m, (self.rows - 1) * s + m
-
-    def outline(self) -> np.ndarray:
-        x0, y0, x1, y1 = self.extent_m
-        return np.array([[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0]], dtype=np.float64)
+def outline(board: Board) -> np.ndarray:
+    """The printed board's four corners in the board frame, (4, 3)."""
+    x0, y0, x1, y1 = printed_extent(board)
+    return np.array([[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0]], dtype=np.float64)
 
 
 @cache
 def _texture(board: Board) -> tuple[np.ndarray, np.ndarray]:
     """The printed board as an image, and the map from its pixels to board metres."""
     t = TEXELS_PER_SQUARE
-    x0, y0, x1, y1 = board.extent_m
+    x0, y0, x1, y1 = printed_extent(board)
     w = round((x1 - x0) / board.square_m * t)
     h = round((y1 - y0) / board.square_m * t)
     xs = x0 + (np.arange(w) + 0.5) * board.square_m / t
@@ -159,7 +160,7 @@ def pose_from(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Board rotation and translation that put the board's centre at ``center_m``."""
     R, _ = cv2.Rodrigues(np.radians(np.asarray(rvec_deg, dtype=np.float64)))
-    x0, y0, x1, y1 = board.extent_m
+    x0, y0, x1, y1 = printed_extent(board)
     centre_board = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
     return R, np.asarray(center_m, dtype=np.float64) - R @ centre_board
 
@@ -206,8 +207,8 @@ def board_poses(
                 z,
             )
             R, t = pose_from(rvec, centre, board)
-            outline = board.outline() @ R.T + t
-            if all(_inside(c, outline, margin=6.0) for c in cameras):
+            printed = outline(board) @ R.T + t
+            if all(_inside(c, printed, margin=6.0) for c in cameras):
                 poses.append((R, t))
                 break
     return poses

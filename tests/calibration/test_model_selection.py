@@ -14,12 +14,12 @@ from rigsync.calibration.model_selection import BY_NAME, fit, fold_indices
 from rigsync.calibration.rectify import row_diffs
 from rigsync.calibration.stereo import ViewPair, calibrate, coverage
 from rigsync.drivers.sim import SimConfig, stereo_geometry
-from rigsync.drivers.sim.board import Board, BoardRenderer, board_poses, render_pair
+from rigsync.drivers.sim.board import BoardRenderer, board_poses, render_pair
 from rigsync.drivers.sim.scene import undistort_points
 
 W, H = 752, 480
-BOARD = Board(9, 6, 0.06)
-SPEC = BoardSpec(9, 6, 0.06)
+# One board: the sim renders the target that calibration detects.
+BOARD = BoardSpec(9, 6, 0.06)
 
 
 @functools.cache
@@ -37,7 +37,7 @@ def views(count: int, spread: float, near: float, far: float) -> tuple[ViewPair,
     out = []
     for k, pose in enumerate(poses):
         left, right = render_pair(BOARD, pose, renderers, seed=k)
-        dl, dr = detect(left, SPEC), detect(right, SPEC)
+        dl, dr = detect(left, BOARD), detect(right, BOARD)
         assert dl.found and dr.found, (k, dl.reason, dr.reason)
         out.append(ViewPair(f"view{k:02d}", dl.corners, dr.corners))
     return tuple(out)
@@ -80,9 +80,9 @@ def test_the_truth_rectifies_its_own_matches() -> None:
 
 def test_poor_coverage_chooses_a_constrained_model() -> None:
     vs = crowded()
-    assert coverage([v.left for v in vs], (W, H), SPEC) < 0.2  # the set is what it says
-    chosen, report = calibrate(vs, SPEC, (W, H))
-    forced, _ = calibrate(vs, SPEC, (W, H), model="plumb_bob")
+    assert coverage([v.left for v in vs], (W, H), BOARD) < 0.2  # the set is what it says
+    chosen, report = calibrate(vs, BOARD, (W, H))
+    forced, _ = calibrate(vs, BOARD, (W, H), model="plumb_bob")
     assert report.model.startswith("constrained"), report.model_selection.why
     assert report.model_selection.chosen == report.model
     # the choice is right by the truth: rows over the whole image, focal length, baseline
@@ -95,9 +95,9 @@ def test_poor_coverage_chooses_a_constrained_model() -> None:
 
 def test_well_spread_views_choose_the_full_model() -> None:
     vs = spread_out()
-    chosen, report = calibrate(vs, SPEC, (W, H))
+    chosen, report = calibrate(vs, BOARD, (W, H))
     assert report.model == "plumb_bob", report.model_selection.why
-    constrained, _ = calibrate(vs, SPEC, (W, H), model="constrained")
+    constrained, _ = calibrate(vs, BOARD, (W, H), model="constrained")
     # the sim's lenses have a tangential term the constrained model cannot hold
     assert true_row_error(chosen) < 0.5 * true_row_error(constrained)
     truth = StereoCalibration.of_geometry(geometry())
@@ -106,7 +106,7 @@ def test_well_spread_views_choose_the_full_model() -> None:
 
 
 def test_the_report_lists_every_candidate_with_held_out_scores() -> None:
-    _calib, report = calibrate(crowded(), SPEC, (W, H))
+    _calib, report = calibrate(crowded(), BOARD, (W, H))
     doc = report.as_dict()["model_selection"]
     assert [c["model"] for c in doc["candidates"]] == list(BY_NAME)
     assert doc["chosen"] in BY_NAME and doc["chosen"] in doc["why"]
@@ -118,16 +118,16 @@ def test_the_report_lists_every_candidate_with_held_out_scores() -> None:
 
 
 def test_a_forced_model_skips_the_selection() -> None:
-    calib, report = calibrate(crowded(), SPEC, (W, H), model="rational")
+    calib, report = calibrate(crowded(), BOARD, (W, H), model="rational")
     assert report.model == "rational" and report.model_selection is None
     assert calib.D1.size == 8 and calib.meta["model"] == "rational"
     with pytest.raises(ValueError, match="model must be one of auto"):
-        calibrate(crowded(), SPEC, (W, H), model="fisheye")  # type: ignore[arg-type]
+        calibrate(crowded(), BOARD, (W, H), model="fisheye")  # type: ignore[arg-type]
 
 
 def test_constraints_hold_in_the_fit() -> None:
     vs = crowded()
-    args = ([SPEC.object_points()] * len(vs), [v.left for v in vs], [v.right for v in vs])
+    args = ([BOARD.object_points()] * len(vs), [v.left for v in vs], [v.right for v in vs])
     same = fit(BY_NAME["constrained_same_focal"], *args, (W, H)).calib
     assert same.K1[0, 0] == same.K1[1, 1] == same.K2[0, 0] == same.K2[1, 1]
     assert same.D1[2] == same.D1[3] == same.D1[4] == 0.0

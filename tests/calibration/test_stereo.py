@@ -15,11 +15,11 @@ from rigsync.calibration.stereo import (
     rectified_row_error,
 )
 from rigsync.drivers.sim import SimConfig, stereo_geometry
-from rigsync.drivers.sim.board import Board, BoardRenderer, board_poses, pose_from, render_pair
+from rigsync.drivers.sim.board import BoardRenderer, board_poses, pose_from, render_pair
 
 W, H = 752, 480
-BOARD = Board(9, 6, 0.06)
-SPEC = BoardSpec(9, 6, 0.06)
+# One board: the sim renders the target that calibration detects.
+BOARD = BoardSpec(9, 6, 0.06)
 
 
 @functools.cache
@@ -36,7 +36,7 @@ def views(count: int = 18, seed: int = 3) -> tuple[ViewPair, ...]:
         board_poses(BOARD, [g.left, g.right], count, seed=seed, distance_m=(0.6, 1.4))
     ):
         left, right = render_pair(BOARD, pose, renderers, seed=k)
-        dl, dr = detect(left, SPEC), detect(right, SPEC)
+        dl, dr = detect(left, BOARD), detect(right, BOARD)
         assert dl.found and dr.found, (k, dl.reason, dr.reason)
         out.append(ViewPair(f"view{k:02d}", dl.corners, dr.corners))
     return tuple(out)
@@ -46,7 +46,7 @@ def test_detected_corners_are_where_the_board_projects() -> None:
     g, renderers = rig()
     R, t = pose_from((15.0, -20.0, 5.0), (0.05, 0.02, 0.9), BOARD)
     left, _ = render_pair(BOARD, (R, t), renderers)
-    found = detect(left, SPEC)
+    found = detect(left, BOARD)
     truth = g.left.project(BOARD.object_points().astype(np.float64) @ R.T + t)
     assert found.found and found.method == "sb"
     assert np.abs(found.corners - truth).max() < 0.15
@@ -54,7 +54,7 @@ def test_detected_corners_are_where_the_board_projects() -> None:
 
 def test_recovers_the_true_intrinsics_and_baseline() -> None:
     g, _ = rig()
-    calib, report = calibrate(list(views()), SPEC, (W, H))
+    calib, report = calibrate(list(views()), BOARD, (W, H))
     assert report.rms < 0.3
     for K_est, cam in ((calib.K1, g.left), (calib.K2, g.right)):
         for i, j in ((0, 0), (1, 1), (0, 2), (1, 2)):  # fx, fy, cx, cy
@@ -71,8 +71,8 @@ def test_recovers_the_true_intrinsics_and_baseline() -> None:
 
 def test_at_least_as_good_as_the_opencv_sample_procedure() -> None:
     vs = list(views())
-    _calib, report = calibrate(vs, SPEC, (W, H))
-    rms, sample = opencv_sample_calibration(vs, SPEC, (W, H))
+    _calib, report = calibrate(vs, BOARD, (W, H))
+    rms, sample = opencv_sample_calibration(vs, BOARD, (W, H))
     sample_rows = rectified_row_error(sample, sample.rectify(0.0), vs)
     assert report.rms <= rms * 1.001
     # the sample's constraints (one focal length for both, no tangential
@@ -83,7 +83,7 @@ def test_at_least_as_good_as_the_opencv_sample_procedure() -> None:
 
 
 def test_rational_model() -> None:
-    calib, report = calibrate(list(views()), SPEC, (W, H), model="rational")
+    calib, report = calibrate(list(views()), BOARD, (W, H), model="rational")
     assert calib.D1.size == 8 and report.rms < 0.3
 
 
@@ -93,7 +93,7 @@ def test_an_outlier_view_is_dropped_and_reported() -> None:
     shuffled = bad.right.copy()
     shuffled[10:20] += np.random.default_rng(0).normal(0, 4.0, (10, 2)).astype(np.float32)
     vs[4] = ViewPair(bad.name, bad.left, shuffled)
-    _calib, report = calibrate(vs, SPEC, (W, H))
+    _calib, report = calibrate(vs, BOARD, (W, H))
     assert [r["file"] for r in report.rejected] == [bad.name]
     assert report.rejected[0]["reason"].startswith("outlier:")
     assert report.pairs_used == len(vs) - 1
@@ -103,20 +103,20 @@ def test_an_outlier_view_is_dropped_and_reported() -> None:
 def test_rejection_reasons() -> None:
     _g, renderers = rig()
     blank = np.full((H, W), 110, np.uint8)
-    assert detect(blank, SPEC).reason == "not found"
+    assert detect(blank, BOARD).reason == "not found"
     R, t = pose_from((0.0, 0.0, 0.0), (0.05, 0.0, 0.7), BOARD)
     left, _ = render_pair(BOARD, (R, t), renderers)
     cut = left.copy()
     cut[:, 430:] = 110  # the board's right third leaves the image
-    assert detect(cut, SPEC).reason.startswith("partial: only part of the board is in view")
+    assert detect(cut, BOARD).reason.startswith("partial: only part of the board is in view")
     blurred, _ = render_pair(BOARD, (R, t), renderers, blur_sigma=3.0)
-    reason = detect(blurred, SPEC).reason
+    reason = detect(blurred, BOARD).reason
     assert reason is not None and reason.startswith("blurred")
 
 
 def test_too_few_views() -> None:
     with pytest.raises(ValueError, match="at least 3 board views"):
-        calibrate(list(views())[:2], SPEC, (W, H))
+        calibrate(list(views())[:2], BOARD, (W, H))
 
 
 def test_board_spec_parsing() -> None:
