@@ -258,9 +258,8 @@ def matcher_defaults(kind: str) -> dict[str, Any]:
     return params.model_dump(exclude_unset=True)
 
 
-# The names the rig config imported before matcher_defaults(): copies, kept
-# until every importer has switched over.
+# The three source rigs' matchers by name, for scripts and tests (copies:
+# the values live in _KIND_MATCHERS alone).
 UAV_MATCHER: dict[str, Any] = matcher_defaults("ueye_pair")
 ZED_MATCHER: dict[str, Any] = matcher_defaults("zed")
 PANORAMIC_MATCHER: dict[str, Any] = matcher_defaults("panoramic_pair")
-MATCHER_DEFAULTS: dict[str, dict[str, Any]] = {k: matcher_defaults(k) for k in _KIND_MATCHERS}

@@ -31,7 +31,7 @@ from rigsync.calibration.stereo import CalibrationReport, ViewPair
 from rigsync.calibration.stereo import calibrate as run_calibration
 
 from .console import fail, line, print_json, warn
-from .files import ImageReadError, read_image
+from .files import ImageReadError, read_image, read_pair
 
 err = Console(stderr=True)  # progress bars only: never user text
 
@@ -422,18 +422,11 @@ def autorect(
 ) -> None:
     """Re-rectify a calibration from one pair of the scene: the right camera's
     rotation is refitted so feature matches fall on the same rows again."""
-    images = []
-    for name, path in (("--left", left), ("--right", right)):
-        try:
-            images.append(read_image(path))
-        except ImageReadError as exc:
-            raise fail(f"{name} {exc}") from None
+    try:
+        images = read_pair(left, right)
+    except ImageReadError as exc:
+        raise fail(str(exc)) from None
     size = (images[0].shape[1], images[0].shape[0])
-    if images[1].shape != images[0].shape:
-        raise fail(
-            f"--right is {images[1].shape[1]}x{images[1].shape[0]} "
-            f"but --left is {size[0]}x{size[1]}"
-        )
     try:
         original = load_any(calib, image_size=size)
     except ValueError as exc:

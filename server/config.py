@@ -34,12 +34,10 @@ from pydantic import (
 )
 from rigsync.depth.obstacles import ObstacleParams
 from rigsync.depth.params import (
-    PANORAMIC_MATCHER,
-    UAV_MATCHER,
-    ZED_MATCHER,
     MatcherParams,
     ScanParams,
     error_message,
+    matcher_defaults,
     uav_roi,
 )
 from rigsync.drivers.config import (
@@ -91,7 +89,6 @@ class AutorectConfig(BaseModel):
 class _RigBase(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    MATCHER_DEFAULTS: ClassVar[dict[str, Any]] = UAV_MATCHER
     DEFAULT_ROI: ClassVar[bool] = False  # UAV rigs: the middle half of the rows
 
     # every kind overrides ``kind`` and ``cameras``; declaring them here first
@@ -115,12 +112,11 @@ class _RigBase(BaseModel):
 
     @field_validator("matcher", mode="before")
     @classmethod
-    def _matcher_defaults(cls, v: Any) -> Any:
-        if v is None:
-            return dict(cls.MATCHER_DEFAULTS)
-        if isinstance(v, dict):
-            return {**cls.MATCHER_DEFAULTS, **v}
-        return v
+    def _matcher_defaults(cls, v: Any, info: ValidationInfo) -> Any:
+        """A partial ``matcher:`` block merged over the rig kind's defaults."""
+        if v is not None and not isinstance(v, dict):
+            return v
+        return {**matcher_defaults(info.data["kind"]), **(v or {})}
 
     @field_validator("roi", mode="after")
     @classmethod
@@ -181,7 +177,6 @@ class SimRig(_RigBase):
 class ZedRig(_RigBase):
     kind: Literal["zed"]
     cameras: ZedCameras = Field(default_factory=ZedCameras)
-    MATCHER_DEFAULTS: ClassVar[dict[str, Any]] = ZED_MATCHER
 
 
 class UvcPairRig(_RigBase):
@@ -192,7 +187,6 @@ class UvcPairRig(_RigBase):
 class PanoramicPairRig(_RigBase):
     kind: Literal["panoramic_pair"]
     cameras: PanoramicCameras
-    MATCHER_DEFAULTS: ClassVar[dict[str, Any]] = PANORAMIC_MATCHER
 
 
 RigConfig = Annotated[

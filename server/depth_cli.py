@@ -17,7 +17,7 @@ from rigsync.depth.pipeline import Pipeline, nearest
 
 from .config import ConfigError, load_config
 from .console import fail, fail_lines, line, print_json
-from .files import ImageReadError, read_image
+from .files import ImageReadError, read_pair
 
 
 def disparity_colour(disparity: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -98,7 +98,7 @@ def _write_outputs(out: Path, pipe: Pipeline, res: Any) -> tuple[dict[str, Any],
     params = pipe.obstacle_params
     assert params is not None and res.obstacles is not None
     found = res.obstacles
-    hint = hint_for(res.horizontal, params)
+    hint = hint_for(res.horizontal, params, blind=res.blind)
     atomic_write_text(
         out / "obstacles.json",
         json.dumps(
@@ -127,20 +127,13 @@ def depth(
     check_out_folder(out)
     if config is not None:
         _check_config(config, rig)
-    images = []
-    for name, path in (("--left", left), ("--right", right)):
-        try:
-            images.append(read_image(path))
-        except ImageReadError as exc:
-            raise fail(f"{name} {exc}") from None
-    if images[0].shape != images[1].shape:
-        raise fail(
-            f"--left is {images[0].shape[1]}x{images[0].shape[0]} but --right is "
-            f"{images[1].shape[1]}x{images[1].shape[0]}"
-        )
+    try:
+        images = read_pair(left, right)
+    except ImageReadError as exc:
+        raise fail(str(exc)) from None
     try:
         pipe = Pipeline.from_files(calib, config, rig, obstacles=True)
-        res = pipe.process(images[0], images[1])
+        res = pipe.process(*images)
     except ValueError as exc:
         raise fail(str(exc)) from None
     _make_out_folder(out)
@@ -153,6 +146,8 @@ def depth(
     summary = {
         "timings_ms": res.timings_ms,
         "valid_fraction": res.valid_fraction,
+        "blind": res.blind,
+        "contrast": list(res.contrast) if res.contrast is not None else None,
         "nearest_obstacle": found[0].to_dict() if found else None,
         "nearest_scan_return": ({"range_m": near[0], "bearing_deg": near[1]} if near else None),
         "avoidance": hint,
@@ -166,6 +161,8 @@ def depth(
             f"{out}: valid {res.valid_fraction:.0%} of pixels, "
             f"{t['total']:.1f} ms (match {t['match']:.1f} ms), {len(found)} obstacles"
         )
+        if res.blind is not None:
+            line(f"{out}: blind pair: {res.blind}")
         if near:
             line(f"nearest scan return {near[0]:.2f} m at {near[1]:+.1f} deg")
 

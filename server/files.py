@@ -34,3 +34,18 @@ def read_image(path: Path | str, flags: int = cv2.IMREAD_GRAYSCALE) -> np.ndarra
     if image is None:
         raise ImageReadError(f"{p}: not an image OpenCV can decode ({len(data)} bytes)")
     return image
+
+
+def read_pair(left: Path | str, right: Path | str) -> tuple[np.ndarray, np.ndarray]:
+    """The two raw views of one pair, as ``--left`` and ``--right`` give them:
+    8-bit grey and of one size, or an error naming the option."""
+    views = []
+    for option, path in (("--left", left), ("--right", right)):
+        try:
+            views.append(read_image(path))
+        except ImageReadError as exc:
+            raise ImageReadError(f"{option} {exc}") from None
+    (lh, lw), (rh, rw) = views[0].shape[:2], views[1].shape[:2]
+    if (lh, lw) != (rh, rw):
+        raise ImageReadError(f"--left is {lw}x{lh} but --right is {rw}x{rh}")
+    return views[0], views[1]

@@ -70,7 +70,7 @@ def test_the_old_names_are_the_same_values() -> None:
     assert matcher_defaults("ueye_pair") == P.UAV_MATCHER
     assert matcher_defaults("zed") == P.ZED_MATCHER
     assert matcher_defaults("panoramic_pair") == P.PANORAMIC_MATCHER
-    assert P.MATCHER_DEFAULTS["sim"] == P.UAV_MATCHER
+    assert matcher_defaults("sim") == P.UAV_MATCHER
 
 
 @pytest.mark.parametrize(

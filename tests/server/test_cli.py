@@ -429,3 +429,28 @@ def test_depth_holds_its_config_to_the_rig_config_rules(
     result = runner.invoke(app, depth_args(sim_pair, out, "--config", str(config), "--rig", "b"))
     assert result.exit_code == 0, result.output
     assert len(no_compute) == 1
+
+
+def test_depth_refuses_views_of_two_sizes(sim_pair: Path, tmp_path: Path) -> None:
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), np.zeros((240, 376), np.uint8))
+    result = runner.invoke(app, depth_args(sim_pair, tmp_path / "out", left=str(small)))
+    assert result.exit_code == 2
+    assert stderr_lines(result) == ["error: --left is 376x240 but --right is 752x480"]
+    assert not (tmp_path / "out").exists()
+
+
+def test_depth_of_a_covered_camera_is_blind_not_free(sim_pair: Path, tmp_path: Path) -> None:
+    """A black left view: no depth anywhere, the hint unknown, and the reason
+    said; never 99 % valid at 29.5 m and a sector to steer into."""
+    black = tmp_path / "black.png"
+    cv2.imwrite(str(black), np.zeros((480, 752), np.uint8))
+    result = runner.invoke(app, depth_args(sim_pair, tmp_path / "out", "--json", left=str(black)))
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["blind"].startswith("left view uniform")
+    assert summary["valid_fraction"] == 0.0
+    assert summary["avoidance"]["action"] == "unknown"
+    assert summary["nearest_scan_return"] is None
+    text = runner.invoke(app, depth_args(sim_pair, tmp_path / "out2", left=str(black)))
+    assert f"{tmp_path / 'out2'}: blind pair: {summary['blind']}" in text.stdout.splitlines()
