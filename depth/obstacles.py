@@ -53,7 +53,7 @@ def _positive(v: float) -> float:
 class ObstacleParams(BaseModel):
     """The ``obstacles:`` block: the underwater rig's values as defaults."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     downsample_fraction: float = 0.1  # share of the valid pixels clustered
     outlier_k: Annotated[int, Field(ge=1, le=1000)] = 16

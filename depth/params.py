@@ -49,7 +49,7 @@ def _in_open_interval(value: float, lo: float, hi: float) -> float:
 class MatcherParams(BaseModel):
     """StereoSGBM / StereoBM parameters, OpenCV's names in snake case."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     algorithm: Literal["sgbm", "bm"] = "sgbm"
     mode: Literal["sgbm", "hh", "3way", "hh4"] = "sgbm"  # hh = full dynamic programming
@@ -167,7 +167,7 @@ class MatcherParams(BaseModel):
 class ScanParams(BaseModel):
     """How depth becomes the horizontal and vertical laser scans."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     num_lines_h: Annotated[int, Field(ge=1, le=1000)] = 11
     num_lines_v: Annotated[int, Field(ge=1, le=1000)] = 5

@@ -335,7 +335,7 @@ def _rig_params(
 
     def block(name: str, model: type[BaseModel], values: dict[str, Any]) -> Any:
         try:
-            return model(**values)
+            return model.model_validate(values, strict=True)  # as the rig config: "5" is no number
         except ValidationError as exc:
             raise ValueError(
                 "; ".join(

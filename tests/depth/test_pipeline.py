@@ -132,6 +132,13 @@ def test_from_files_takes_a_rigs_parameters(tmp_path) -> None:
     cfg.write_text("rigs:\n  - {name: a, kind: stereo}\n")
     with pytest.raises(ValueError, match=r"rigs\[0\]\.kind: rig kind 'stereo' has no matcher"):
         Pipeline.from_files(tmp_path / "calib.yaml", cfg)
+    # numbers must be numbers, and finite, as in the rig config
+    cfg.write_text("rigs:\n  - name: a\n    kind: sim\n    matcher: {num_disparities: '64'}\n")
+    with pytest.raises(ValueError, match=r"rigs\[0\]\.matcher\.num_disparities: "):
+        Pipeline.from_files(tmp_path / "calib.yaml", cfg)
+    cfg.write_text("rigs:\n  - name: a\n    kind: sim\n    scan: {range_max: .inf}\n")
+    with pytest.raises(ValueError, match=r"rigs\[0\]\.scan\.range_max: must be a finite number"):
+        Pipeline.from_files(tmp_path / "calib.yaml", cfg)
 
 
 def test_from_files_finds_obstacles_as_the_rig_config_says(tmp_path) -> None:
