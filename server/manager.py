@@ -239,6 +239,7 @@ class ManagedRig:
         self._obstacles_asked.set()  # wake an idle on-request clusterer
         with self._threads_lock:
             threads = list(self._threads.values())
+            self._threads.clear()
         deadline = time.monotonic() + self.JOIN_S
         for thread in threads:
             thread.join(timeout=max(0.0, deadline - time.monotonic()))
