@@ -1,5 +1,8 @@
 """What the routes share: finding the rig named in the path, its newest result,
-and the headers that say which pair a response comes from."""
+and the headers that say which pair a response comes from.
+
+The dependencies are ``async``: they only look things up, and a plain ``def``
+dependency costs a hop through the thread pool on every request."""
 
 from __future__ import annotations
 
@@ -13,14 +16,16 @@ from fastapi.responses import Response
 from ..manager import Latest, ManagedRig, RigManager
 
 
-def get_manager(request: Request) -> RigManager:
+async def get_manager(request: Request) -> RigManager:
     return request.app.state.manager
 
 
 ManagerDep = Annotated[RigManager, Depends(get_manager)]
 
 
-def get_rig(manager: ManagerDep, rig: Annotated[str, Path(description="rig name")]) -> ManagedRig:
+async def get_rig(
+    manager: ManagerDep, rig: Annotated[str, Path(description="rig name")]
+) -> ManagedRig:
     """The rig named in the path, or 404 naming the rigs there are."""
     found = manager.get(rig)
     if found is None:
@@ -32,7 +37,7 @@ def get_rig(manager: ManagerDep, rig: Annotated[str, Path(description="rig name"
 RigDep = Annotated[ManagedRig, Depends(get_rig)]
 
 
-def need_latest(rig: RigDep) -> Latest:
+async def need_latest(rig: RigDep) -> Latest:
     """The rig's newest result, or 503 (retry shortly) while it has none."""
     latest = rig.latest
     if latest is None:
