@@ -7,7 +7,6 @@ import functools
 import gc
 import itertools
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -16,6 +15,8 @@ from rigsync.depth.matcher import Matcher, plan_strips
 from rigsync.depth.params import PANORAMIC_MATCHER, UAV_MATCHER, ZED_MATCHER, MatcherParams
 from rigsync.depth.pipeline import Pipeline
 from rigsync.drivers.sim import SimConfig
+
+from tests.waiting import wait_until
 
 from .test_accuracy import ROI, Rendered
 
@@ -133,15 +134,6 @@ def strip_threads(prefix: str) -> list[threading.Thread]:
     return [t for t in threading.enumerate() if t.name.startswith(prefix + "_")]
 
 
-def wait_until(condition, timeout_s: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
-
-
 def test_close_ends_the_strip_threads_and_refuses_more_work() -> None:
     left, right = rectified_band()
     m = Matcher(MatcherParams(**UAV_MATCHER, strips=3))
@@ -173,7 +165,7 @@ def test_a_dropped_matcher_shuts_its_pool_down() -> None:
     assert strip_threads(prefix)
     del m
     gc.collect()
-    assert wait_until(lambda: not strip_threads(prefix)), "the finalizer left threads"
+    wait_until(lambda: not strip_threads(prefix), 10, "the dropped matcher's threads to end")
 
 
 def test_a_closed_pipeline_leaves_no_threads() -> None:

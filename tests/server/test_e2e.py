@@ -17,6 +17,7 @@ from rigsync.calibration.autorect import match_features
 from rigsync.drivers.sim import code
 
 from tests.conftest import free_port
+from tests.waiting import wait_until
 
 BOX_M = 4.0
 WALL_M = 12.0
@@ -56,7 +57,15 @@ def service() -> Iterator[httpx.Client]:
             if time.monotonic() > deadline:
                 pytest.fail("no scan from the sim rig within 60 s")
             time.sleep(0.2)
-        time.sleep(1.0)  # let the rig settle into its steady state
+        # the steady state: pairs flowing and the first row check done
+        wait_until(
+            lambda: (
+                (d := client.get("/rigs/sim").json())["health"]["pairing"]["pairs"] > 10
+                and d["rectification_error_px"] is not None
+            ),
+            60,
+            "ten pairs and a row check",
+        )
         yield client
     finally:
         client.close()
@@ -109,7 +118,10 @@ def test_horizontal_scan_sees_the_box_and_the_wall(service: httpx.Client) -> Non
     on_wall = r[wide] / (WALL_M / np.cos(np.radians(ang[wide])))
     seen = np.isfinite(on_wall)
     assert seen.mean() > 0.8
-    assert np.all(np.abs(on_wall[seen] - 1.0) < 0.05)
+    # depth error grows as z²/(f·B): at the wall (12 m deep, f·B = 90 px·m) a
+    # 0.4 px disparity error is 5 %; 1 scan in 60 has one such bin at the edge
+    error = np.abs(on_wall[seen] - 1.0)
+    assert np.percentile(error, 95) < 0.05 and error.max() < 0.08
     # the box spans x in [-0.9, 0.5] m at 4 m: 12.7 deg to the left, 7.1 to the right
     box = (ang > -6.0) & (ang < 11.5)
     assert np.nanmedian(r[box] * np.cos(np.radians(ang[box]))) == pytest.approx(BOX_M, rel=0.02)
@@ -177,12 +189,8 @@ def test_unknown_rig_is_404_naming_the_rigs(service: httpx.Client) -> None:
 
 
 def test_rectification_error_is_watched(service: httpx.Client) -> None:
-    deadline = time.monotonic() + 30
-    value = None
-    while value is None and time.monotonic() < deadline:
-        value = service.get("/rigs/sim").json()["rectification_error_px"]
-        time.sleep(0.5)
-    assert value is not None and value < 0.3  # exact calibration: rows agree
+    value = service.get("/rigs/sim").json()["rectification_error_px"]
+    assert value < 0.3  # exact calibration: rows agree
 
 
 def test_pair_image_is_both_views_of_one_trigger(service: httpx.Client) -> None:

@@ -29,7 +29,8 @@ def test_rig_without_drivers_fails_alone() -> None:
         rigs = {r["name"]: r for r in client.get("/rigs").json()}
         assert rigs["uav"]["state"] == "failed"
         assert "ueye_pair" in rigs["uav"]["error"]
-        assert rigs["sim2"]["state"] in ("starting", "running")
+        sim2 = client.app.state.manager.get("sim2")
+        wait_until(lambda: sim2.state == "running", 60, "the other rig running")
         health = client.get("/health").json()
         assert health["status"] == "degraded" and health["rigs"]["uav"] == "failed"
         resp = client.get("/rigs/uav/scans/latest")
@@ -75,14 +76,17 @@ def test_watchers_run_at_the_lowest_priority_and_workers_do_not() -> None:
     )
     managed.start()
     try:
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline:
+
+        def running() -> bool:
+            nonlocal watchers, workers
             threads = {t.name: t.native_id for t in threading.enumerate()}
             watchers = [threads.get("nice-rectification"), threads.get("nice-obstacles")]
             workers = [tid for name, tid in threads.items() if name.startswith("nice-process")]
-            if all(watchers) and workers and managed.latest is not None:
-                break
-            time.sleep(0.05)
+            return all(watchers) and bool(workers) and managed.latest is not None
+
+        watchers: list[int | None] = []
+        workers: list[int | None] = []
+        wait_until(running, 60, "the watchers and workers running")
         base = os.getpriority(os.PRIO_PROCESS, 0)
         assert [os.getpriority(os.PRIO_PROCESS, tid) for tid in watchers] == [19, 19]
         assert {os.getpriority(os.PRIO_PROCESS, tid) for tid in workers} == {base}
@@ -255,9 +259,10 @@ def test_results_read_stale_once_the_rig_stops_producing() -> None:
 def test_stop_names_the_threads_that_did_not_end(monkeypatch) -> None:
     from rigsync.server import manager as manager_module
 
-    release = threading.Event()
+    release, entered = threading.Event(), threading.Event()
 
     def stuck(*args, **kwargs):
+        entered.set()
         release.wait(30)
         raise RuntimeError("released")
 
@@ -266,12 +271,7 @@ def test_stop_names_the_threads_that_did_not_end(monkeypatch) -> None:
     managed = ManagedRig(SimRig(name="stuck", kind="sim", obstacles={"enabled": True}), offset_ns())
     managed.start()
     try:
-        wait_until(lambda: managed.latest is not None, 60, "a pair")
-        time_limit = time.monotonic() + 10
-        while time.monotonic() < time_limit and not any(
-            t.name == "stuck-obstacles" for t in threading.enumerate()
-        ):
-            time.sleep(0.05)
+        wait_until(entered.is_set, 60, "the obstacle thread clustering")
     finally:
         not_ended = managed.stop()
         release.set()
