@@ -23,7 +23,7 @@ from rich.table import Table
 from rigsync.calibration.autorect import correct_rotation
 from rigsync.calibration.board import BoardSpec, Detection, detect
 from rigsync.calibration.guide import Coverage
-from rigsync.calibration.io import atomic_write_bytes, load_any, save_as, save_calibration
+from rigsync.calibration.io import atomic_write_bytes, load_any, save_as
 from rigsync.calibration.model import StereoCalibration
 from rigsync.calibration.range_curve import fit_range_curve, read_points_csv, save_range_curve
 from rigsync.calibration.review import compare, preview_image
@@ -262,6 +262,17 @@ def _table(report: CalibrationReport, output: Path, diff: dict[str, float] | Non
 # -- commands ----------------------------------------------------------------------------------
 
 
+def write(calib: StereoCalibration, path: Path, fmt: str, option: str) -> list[Path]:
+    """Write ``calib`` as ``fmt`` (atomically); an error names the option and the path."""
+    try:
+        return save_as(calib, path, fmt)  # type: ignore[arg-type]
+    except OSError as exc:
+        where = f" ({exc.filename})" if exc.filename else ""
+        raise fail(f"{option} {path}: cannot write: {exc.strerror or exc}{where}") from None
+    except ValueError as exc:
+        raise fail(f"{option} {path}: {exc}") from None
+
+
 def calibrate(
     output: Annotated[Path, typer.Option("--output", "-o", help="Calibration file to write.")],
     board: Annotated[str, typer.Option(help="Inner corners COLSxROWS, e.g. 9x6.")],
@@ -329,7 +340,7 @@ def calibrate(
         )
     except ValueError as exc:
         raise fail(str(exc)) from None
-    save_calibration(output, calib)
+    write(calib, output, "rigsync", "--output")
     diff = None
     if compare_with is not None:
         try:
@@ -362,9 +373,9 @@ def convert_calib(
     size = (width, height) if width and height else None
     try:
         calib = load_any(source, image_size=size)
-        save_as(calib, dest, to.value)
     except ValueError as exc:
         raise fail(str(exc)) from None
+    write(calib, dest, to.value, "DEST")
     line(f"{source} -> {dest} ({to.value})")
 
 
@@ -437,10 +448,7 @@ def autorect(
         )
     except ValueError as exc:
         raise fail(str(exc)) from None
-    try:
-        written = save_as(corrected, output, to.value)
-    except (OSError, ValueError) as exc:
-        raise fail(f"--output {output}: {exc}") from None
+    written = write(corrected, output, to.value, "--output")
     angles = corrected.meta.get("autorect_deg")
     if as_json:
         print_json(
@@ -501,10 +509,7 @@ def export(
             raise fail(f"--rig {rig!r}: a {chosen.kind} rig without a calibration file")
     except ValueError as exc:
         raise fail(str(exc)) from None
-    try:
-        written = save_as(calib, output, to.value)
-    except (OSError, ValueError) as exc:
-        raise fail(f"--output {output}: {exc}") from None
+    written = write(calib, output, to.value, "--output")
     line(f"rig {rig} -> {', '.join(str(p) for p in written)} ({to.value})")
 
 

@@ -178,6 +178,23 @@ def test_convert_calib_round_trip(tmp_path: Path) -> None:
     assert missing.exit_code == 2
 
 
+def test_a_calibration_that_cannot_be_written_is_one_line(tmp_path: Path) -> None:
+    """Under a file: each writing command names its option, the path and why."""
+    src = tmp_path / "calib.yaml"
+    save_as(truth(), src, "rigsync")
+    (tmp_path / "afile").write_text("")
+    dest = tmp_path / "afile" / "out.yaml"
+    for args, option in (
+        (["convert-calib", str(src), str(dest), "--to", "rigsync"], "DEST"),
+        (["calibration", "export", "--rig", "sim", "-o", str(dest)], "--output"),
+    ):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2
+        (err,) = result.stderr.splitlines()
+        assert err.startswith(f"error: {option} {dest}: cannot write: ")
+        assert not dest.parent.is_dir()
+
+
 def test_fit_range(tmp_path: Path) -> None:
     points = tmp_path / "points.csv"
     points.write_text(
