@@ -52,6 +52,7 @@ from rigsync.drivers.base import (
 )
 
 from .errors import ThreadErrors
+from .gain import GainMirror, MirrorSettings
 from .pairing import Pairer, StereoPair
 from .triggers import TriggerBook
 
@@ -142,6 +143,7 @@ class RigRuntime(Generic[R]):
         nominal_latency_ms: dict[str, float] | None = None,
         queue_size: int = 16,
         join_timeout_s: float = 5.0,
+        mirror: MirrorSettings | None = None,
     ) -> None:
         self.name = name
         self.cameras = {"left": left, "right": right}
@@ -176,11 +178,14 @@ class RigRuntime(Generic[R]):
         self._failing_since: float | None = None
         self._failing_error: str | None = None
         self._gain_retry_at = 0.0
+        self.mirror = GainMirror(right, mirror) if gain_mirroring else None
 
     # -- lifecycle ---------------------------------------------------------------
     def start(self) -> None:
         if self._running.is_set():
             return
+        if self.mirror is not None:
+            self.mirror.reset()  # a reopened camera starts from its configured gain
         run = _Run(
             frames=queue.Queue(maxsize=self.queue_size),
             # two pairs per worker absorb a hiccup (a GC pause, a slow frame) without a drop
@@ -350,6 +355,7 @@ class RigRuntime(Generic[R]):
             "devices": {k: asdict(v) for k, v in self.health.items()},
             "pairing": self.pairer.stats.as_dict(),
             "runtime": self.counters.as_dict(),
+            "gain": self.mirror.as_dict() if self.mirror is not None else None,
             "errors": self.errors.as_dict(),
             "threads": {"alive": self.threads, "not_ended": self.stuck_threads},
             "last_pair_age_s": (
@@ -462,15 +468,13 @@ class RigRuntime(Generic[R]):
         A failure is counted (stage ``gain``) and never costs the pair; while
         it repeats, mirroring is retried after the error log's backoff."""
         self.counters.set(last_gain_left=pair.left.gain, last_gain_right=pair.right.gain)
-        if not self.gain_mirroring or pair.left.gain is None:
+        if self.mirror is None or pair.left.gain is None:
             return
         now = time.monotonic()
         if now < self._gain_retry_at:
             return
-        right = self.cameras["right"]
         try:
-            if abs(right.get_gain() - pair.left.gain) > 1e-6:
-                right.set_gain(pair.left.gain)
+            if self.mirror.update(pair.left.gain, pair.right.gain, pair.left.exposure_ms):
                 self.counters.add("gain_updates")
         except Exception as exc:
             self._gain_retry_at = now + self.errors.record("gain", exc)
