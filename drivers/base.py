@@ -2,8 +2,9 @@
 
 A driver implements only how to grab a frame and how to set a parameter; the
 shared behaviour (state checks, timeouts, frame statistics, close-on-exit)
-lives in :class:`CameraBase`, as python-can's ``BusABC`` does for buses. The
-rig runtime talks to the :class:`Camera` and :class:`Trigger` protocols only.
+lives in :class:`CameraBase` and :class:`TriggerBase`, as python-can's
+``BusABC`` does for buses. The rig runtime talks to the :class:`Camera` and
+:class:`Trigger` protocols only.
 """
 
 from __future__ import annotations
@@ -209,27 +210,26 @@ class Trigger(Protocol):
     def rate_hz(self) -> float: ...
 
 
-class CameraBase(ABC):
-    """Shared camera behaviour; subclasses implement the ``_``-prefixed hooks.
+class _Lifecycle(ABC):
+    """The state machine every device shares: closed -> open -> running and back.
 
-    State moves closed -> open -> streaming and back. ``open``, ``close``,
-    ``start`` and ``stop`` are idempotent (asking for the state the camera is
-    in does nothing); a call that needs a state the camera is not in raises
-    :class:`DeviceStateError`: ``start`` before ``open`` or after ``close``,
-    ``read`` on a camera that is not streaming. That is a usage error, not a
-    device error. ``close`` always ends closed, even when stopping the stream
-    fails, so a failed device can be reopened.
+    ``open``, ``close``, ``start`` and ``stop`` are idempotent (asking for the
+    state the device is in does nothing); a call that needs a state the device
+    is not in raises :class:`DeviceStateError` (``start`` before ``open`` or
+    after ``close``): a usage error, not a device error. A failed ``open`` or
+    ``start`` leaves the state as it was; ``close`` always ends closed, even
+    when stopping fails, so a failed device can be reopened. Written once, so
+    that cameras and triggers cannot drift apart. ``RUNNING`` is the name of
+    the running state as the device's users say it.
     """
 
-    driver = "base"
+    RUNNING = "running"
 
     def __init__(self, name: str) -> None:
         self.name = name
-        self.stats = FrameStats()
         self._is_open = False
-        self._streaming = False
+        self._running = False
         self._lock = threading.Lock()
-        self._stats_lock = threading.Lock()
         self._stuck: list[threading.Thread] = []
 
     # -- lifecycle ---------------------------------------------------------
@@ -245,8 +245,8 @@ class CameraBase(ABC):
             if not self._is_open:
                 return
             try:
-                if self._streaming:
-                    self._streaming = False
+                if self._running:
+                    self._running = False
                     self._stop()
             finally:
                 self._is_open = False
@@ -256,14 +256,14 @@ class CameraBase(ABC):
         with self._lock:
             if not self._is_open:
                 raise DeviceStateError(self.name, "start", self.state, "open")
-            if not self._streaming:
+            if not self._running:
                 self._start()
-                self._streaming = True
+                self._running = True
 
     def stop(self) -> None:
         with self._lock:
-            if self._streaming:
-                self._streaming = False
+            if self._running:
+                self._running = False
                 self._stop()
 
     @property
@@ -271,41 +271,22 @@ class CameraBase(ABC):
         return self._is_open
 
     @property
-    def streaming(self) -> bool:
-        return self._streaming
+    def state(self) -> str:
+        """``closed``, ``open`` or :attr:`RUNNING`."""
+        if self._running:
+            return self.RUNNING
+        return "open" if self._is_open else "closed"
+
+    def _require_running(self, call: str) -> None:
+        if not self._running:
+            raise DeviceStateError(self.name, call, self.state, self.RUNNING)
 
     @property
     def stuck_threads(self) -> list[str]:
-        """Names of the driver's threads that did not end when the camera
+        """Names of the driver's threads that did not end when the device
         stopped, and are still running."""
         self._stuck = [t for t in self._stuck if t.is_alive()]
         return [t.name for t in self._stuck]
-
-    @property
-    def state(self) -> str:
-        """``closed``, ``open`` or ``streaming``."""
-        if self._streaming:
-            return "streaming"
-        return "open" if self._is_open else "closed"
-
-    def read(self, timeout: float) -> Frame:
-        """The next frame, or :class:`DeviceTimeout` after ``timeout`` seconds."""
-        if not self._streaming:
-            raise DeviceStateError(self.name, "read", self.state, "streaming")
-        try:
-            frame = self._read(timeout)
-        except DeviceTimeout:
-            with self._stats_lock:
-                self.stats.timeouts += 1
-            raise
-        except DeviceError:
-            with self._stats_lock:
-                self.stats.errors += 1
-            raise
-        with self._stats_lock:
-            self.stats.frames += 1
-            self.stats.last_host_ts_ns = frame.host_ts_ns
-        return frame
 
     def _join(self, thread: threading.Thread, timeout: float) -> bool:
         """Join one of the driver's own threads; one that does not end is
@@ -335,6 +316,47 @@ class CameraBase(ABC):
     @abstractmethod
     def _stop(self) -> None: ...
 
+
+class CameraBase(_Lifecycle):
+    """Shared camera behaviour; subclasses implement the ``_``-prefixed hooks.
+
+    The lifecycle is :class:`_Lifecycle`'s, its running state ``streaming``:
+    ``read`` on a camera that is not streaming raises :class:`DeviceStateError`
+    at once. ``read`` keeps :attr:`stats`, under the camera's stats lock,
+    since it may be called from several threads.
+    """
+
+    driver = "base"
+    RUNNING = "streaming"
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self.stats = FrameStats()
+        self._stats_lock = threading.Lock()
+
+    @property
+    def streaming(self) -> bool:
+        return self._running
+
+    def read(self, timeout: float) -> Frame:
+        """The next frame, or :class:`DeviceTimeout` after ``timeout`` seconds."""
+        self._require_running("read")
+        try:
+            frame = self._read(timeout)
+        except DeviceTimeout:
+            with self._stats_lock:
+                self.stats.timeouts += 1
+            raise
+        except DeviceError:
+            with self._stats_lock:
+                self.stats.errors += 1
+            raise
+        with self._stats_lock:
+            self.stats.frames += 1
+            self.stats.last_host_ts_ns = frame.host_ts_ns
+        return frame
+
+    # -- what a driver implements ------------------------------------------
     @abstractmethod
     def _read(self, timeout: float) -> Frame: ...
 
@@ -358,6 +380,97 @@ class CameraBase(ABC):
 
     @abstractmethod
     def info(self) -> CameraInfo: ...
+
+
+@dataclass
+class PulseStats(CounterGroup):
+    """Counters every trigger keeps: pulses read, reads that timed out, reads
+    that failed, and the host time of the last pulse."""
+
+    pulses: int = 0
+    timeouts: int = 0
+    errors: int = 0
+    last_host_ts_ns: int | None = None
+
+
+class TriggerBase(_Lifecycle):
+    """Shared trigger behaviour; a driver implements ``_open``, ``_close``,
+    ``_start``, ``_stop``, ``_read_pulse`` and, if the hardware can change its
+    rate while running, ``_set_rate``.
+
+    The lifecycle is :class:`_Lifecycle`'s, its running state ``started``:
+    ``read_pulse`` on a trigger that is not started raises
+    :class:`DeviceStateError` at once, not after the timeout. The rate and the
+    pulse width are checked here, once for every driver: a pulse must end
+    before the next one begins (``width_us`` shorter than the period), and the
+    rate must lie in (0, :attr:`MAX_RATE_HZ`].
+    """
+
+    driver = "base"
+    RUNNING = "started"
+    MAX_RATE_HZ = 1000.0
+
+    def __init__(
+        self, name: str, *, rate_hz: float, width_us: float, join_timeout_s: float = 2.0
+    ) -> None:
+        super().__init__(name)
+        self._check_timing(rate_hz, width_us)
+        self._rate_hz = float(rate_hz)
+        self.width_us = float(width_us)
+        self.join_timeout_s = join_timeout_s
+        self.stats = PulseStats()
+
+    def _check_timing(self, rate_hz: float, width_us: float) -> None:
+        if not 0.0 < rate_hz <= self.MAX_RATE_HZ:
+            raise DeviceConfigError(
+                self.name, f"rate_hz must be in (0, {self.MAX_RATE_HZ:g}], got {rate_hz}"
+            )
+        if not width_us > 0.0:
+            raise DeviceConfigError(self.name, f"width_us must be positive, got {width_us}")
+        if width_us * 1e-6 >= 1.0 / rate_hz:
+            raise DeviceConfigError(
+                self.name,
+                f"width_us {width_us} does not fit a {rate_hz} Hz period "
+                f"({1e6 / rate_hz:g} us)",
+            )
+
+    @property
+    def rate_hz(self) -> float:
+        return self._rate_hz
+
+    def set_rate(self, rate_hz: float) -> None:
+        """Change the pulse rate; a started trigger changes it at once
+        (``_set_rate``), a stopped one starts at the new rate."""
+        self._check_timing(rate_hz, self.width_us)
+        with self._lock:
+            if self._running:
+                self._set_rate(float(rate_hz))
+            self._rate_hz = float(rate_hz)
+
+    def read_pulse(self, timeout: float) -> TriggerPulse:
+        """The next pulse, or :class:`DeviceTimeout` after ``timeout`` seconds."""
+        self._require_running("read_pulse")
+        try:
+            pulse = self._read_pulse(timeout)
+        except DeviceTimeout:
+            self.stats.add("timeouts")
+            raise
+        except DeviceError:
+            self.stats.add("errors")
+            raise
+        self.stats.add("pulses")
+        self.stats.set(last_host_ts_ns=pulse.host_ts_ns)
+        return pulse
+
+    # -- what a driver implements ------------------------------------------
+    @abstractmethod
+    def _read_pulse(self, timeout: float) -> TriggerPulse: ...
+
+    def _set_rate(self, rate_hz: float) -> None:
+        """Tell the running hardware the new rate; by default it cannot."""
+        raise DeviceConfigError(
+            self.name, f"cannot change the rate while started (asked for {rate_hz:g} Hz)"
+        )
 
 
 def put_dropping_oldest(q: queue.Queue, item: object) -> bool:

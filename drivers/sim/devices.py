@@ -42,11 +42,10 @@ from ..base import (
     DeviceConfigError,
     DeviceDisconnected,
     DeviceNotFound,
-    DeviceStateError,
     DeviceTimeout,
     Frame,
+    TriggerBase,
     TriggerPulse,
-    join_thread,
     now_ns,
     put_dropping_oldest,
 )
@@ -457,11 +456,14 @@ class SimCamera(CameraBase):
             self._count_overrun()
 
 
-class SimTrigger:
+class SimTrigger(TriggerBase):
     """The simulated pulse generator of a sim channel (``port: sim://<channel>``).
 
     Each pulse is fanned out to the channel's cameras and reported to the host
-    like the Arduino reports it: sequence number, host time, device time.
+    like the Arduino reports it: sequence number, host time, device time. The
+    lifecycle, state errors and pulse counters are :class:`TriggerBase`'s; this
+    class is only the timer. A rate changed while started takes effect one new
+    period after the last pulse, as a microcontroller's timer reload does.
     """
 
     driver = "sim"
@@ -475,82 +477,59 @@ class SimTrigger:
         width_us: float = 500.0,
         join_timeout_s: float = 2.0,
     ) -> None:
-        self.name = f"sim://{channel}"
-        self.join_timeout_s = join_timeout_s
+        super().__init__(
+            f"sim://{channel}", rate_hz=rate_hz, width_us=width_us, join_timeout_s=join_timeout_s
+        )
         self.channel = channel
-        if not 0.0 < rate_hz <= 1000.0:
-            raise DeviceConfigError(self.name, f"rate_hz must be in (0, 1000], got {rate_hz}")
-        if width_us * 1e-6 >= 1.0 / rate_hz:
-            raise DeviceConfigError(
-                self.name, f"width_us {width_us} does not fit a {rate_hz} Hz period"
-            )
-        self._rate_hz = rate_hz
-        self.width_us = width_us
         self._world: SimWorld | None = None
         self._pulses: queue.Queue[TriggerPulse] = queue.Queue(maxsize=self.QUEUE)
         self._thread: threading.Thread | None = None
         self._stop_evt = threading.Event()
-        self._stuck: list[threading.Thread] = []
         self._seq = 0
         self._scene_t = 0.0
         self.dropped_reports = 0
 
-    @property
-    def rate_hz(self) -> float:
-        return self._rate_hz
-
-    def open(self) -> None:
+    # -- TriggerBase hooks ------------------------------------------------------
+    def _open(self) -> None:
         self._world = SimWorld.get(self.channel)
 
-    def close(self) -> None:
-        self.stop()
+    def _close(self) -> None:
         self._world = None
 
-    @property
-    def stuck_threads(self) -> list[str]:
-        """Names of timer threads that did not end when stopped and still run."""
-        self._stuck = [t for t in self._stuck if t.is_alive()]
-        return [t.name for t in self._stuck]
-
-    def start(self) -> None:
-        if self._world is None:
-            raise DeviceStateError(self.name, "start", "closed", "open")
-        if self._thread is not None:
-            return
+    def _start(self) -> None:
         self._stop_evt = threading.Event()  # this thread's own: see the module docstring
         self._thread = threading.Thread(
             target=self._run, args=(self._stop_evt,), name=f"{self.name}-timer", daemon=True
         )
         self._thread.start()
 
-    def stop(self) -> None:
+    def _stop(self) -> None:
         thread, self._thread = self._thread, None
         if thread is not None:
             self._stop_evt.set()
-            if not join_thread(thread, self.join_timeout_s, self.name):
-                self._stuck.append(thread)
+            self._join(thread, self.join_timeout_s)
 
-    def read_pulse(self, timeout: float) -> TriggerPulse:
-        if self._thread is None:
-            state = "open" if self._world is not None else "closed"
-            raise DeviceStateError(self.name, "read_pulse", state, "started")
+    def _read_pulse(self, timeout: float) -> TriggerPulse:
         try:
             return self._pulses.get(timeout=timeout)
         except queue.Empty:
             raise DeviceTimeout(self.name, f"no pulse within {timeout * 1000:.0f} ms") from None
 
-    def __enter__(self) -> SimTrigger:
-        self.open()
-        return self
+    def _set_rate(self, rate_hz: float) -> None:
+        """Nothing to tell: the timer thread reads :attr:`rate_hz` before each pulse."""
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
+    # -- the timer ------------------------------------------------------------------
     def _run(self, stop: threading.Event) -> None:
-        period_ns = int(1e9 / self._rate_hz)
-        t0 = now_ns() + 5_000_000
+        rate = self._rate_hz
+        period_ns = int(1e9 / rate)
+        origin = t0 = now_ns() + 5_000_000  # the trigger's own clock starts at its first pulse
         k = 0
         while not stop.is_set():
+            if self._rate_hz != rate:  # set_rate while started: from the last pulse on
+                rate = self._rate_hz
+                last = t0 + (k - 1) * period_ns
+                period_ns = int(1e9 / rate)
+                t0, k = last + period_ns, 0
             due = t0 + k * period_ns
             delay = (due - now_ns()) / 1e9
             if delay > 0 and stop.wait(delay):
@@ -560,15 +539,15 @@ class SimTrigger:
                 return
             job = _Job(self._seq, due, self._scene_t)
             world.fire(job)
-            pulse = TriggerPulse(seq=self._seq, host_ts_ns=due, device_ts_ns=due - t0)
+            pulse = TriggerPulse(seq=self._seq, host_ts_ns=due, device_ts_ns=due - origin)
             if put_dropping_oldest(self._pulses, pulse):
                 self.dropped_reports += 1
             self._seq += 1
-            self._scene_t += 1.0 / self._rate_hz
+            self._scene_t += 1.0 / rate
             k += 1
             late = now_ns() - (t0 + k * period_ns)
             if late > period_ns:  # fell far behind (machine suspended): skip, do not burst
                 skipped = late // period_ns
                 k += int(skipped)
                 self._seq += int(skipped)
-                self._scene_t += skipped / self._rate_hz
+                self._scene_t += skipped / rate
