@@ -427,11 +427,10 @@ class TriggerBase(_Lifecycle):
             )
         if not width_us > 0.0:
             raise DeviceConfigError(self.name, f"width_us must be positive, got {width_us}")
-        if width_us * 1e-6 >= 1.0 / rate_hz:
+        if width_us >= 1e6 / rate_hz:  # in microseconds: 50000 * 1e-6 < 0.05 in floats
             raise DeviceConfigError(
                 self.name,
-                f"width_us {width_us} does not fit a {rate_hz} Hz period "
-                f"({1e6 / rate_hz:g} us)",
+                f"width_us {width_us} does not fit a {rate_hz} Hz period ({1e6 / rate_hz:g} us)",
             )
 
     @property

@@ -3,6 +3,7 @@ kind) and the ``trigger:`` block. Defaults are the source rigs' values."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated, Literal, Self
 
@@ -21,13 +22,27 @@ class TriggerConfig(_Strict):
     """The pulse generator wired to both cameras' trigger inputs.
 
     ``port``: ``auto`` (find the trigger board by USB id), a serial device
-    (``/dev/ttyACM0``, a pty running the firmware in simavr) or ``sim://``
-    (the simulated trigger of a sim rig).
+    (``/dev/ttyACM0`` or ``serial:///dev/ttyACM0``, a pty running the firmware
+    in simavr) or ``sim://`` (the simulated trigger of a sim rig). Until the
+    Arduino trigger driver is part of the build, ``auto`` and serial ports are
+    refused when the rig is built (``NoDriverError`` naming the port and
+    saying it is not supported yet), never ignored; the registry
+    (``drivers.registry.open_trigger``) is where a port meets its driver.
     """
 
     port: str = "auto"
     rate_hz: Annotated[float, Field(gt=0.0, le=1000.0)] = 20.0
     width_us: Annotated[float, Field(gt=0.0)] = 500.0
+
+    @field_validator("port")
+    @classmethod
+    def _port_shape(cls, v: str) -> str:
+        if not v.strip() or v != v.strip():
+            raise ValueError(f"must be auto, a serial device or a scheme://address, got {v!r}")
+        scheme, sep, _ = v.partition("://")
+        if sep and not re.fullmatch(r"[a-z][a-z0-9+.-]*", scheme):
+            raise ValueError(f"must start with a URL scheme such as sim:// or serial://, got {v!r}")
+        return v
 
     @field_validator("width_us")
     @classmethod

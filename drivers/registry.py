@@ -28,8 +28,25 @@ def register_camera(driver: str, factory: CameraFactory) -> None:
 
 def register_trigger(scheme: str, factory: TriggerFactory) -> None:
     """``scheme`` is a port's URL scheme (``sim`` for ``sim://rig``), or
-    ``serial`` for plain device paths and ``auto``."""
+    ``serial`` for plain device paths (and ``serial:///dev/ttyACM0``), or
+    ``auto`` for the port ``auto``."""
     _triggers[scheme] = factory
+
+
+#: trigger ports that drivers/config.py documents but no driver in this build
+#: opens yet; asking for one says so, rather than "unknown scheme"
+NOT_YET: dict[str, str] = {
+    "serial": "serial trigger ports (the Arduino trigger board)",
+    "auto": "finding the trigger board by USB id (port: auto)",
+}
+
+
+def trigger_scheme(port: str) -> str:
+    """The registry key of a trigger port: its URL scheme, ``auto``, or
+    ``serial`` for a plain device path."""
+    if port == "auto":
+        return "auto"
+    return port.split("://", 1)[0] if "://" in port else "serial"
 
 
 def camera_drivers() -> list[str]:
@@ -56,18 +73,26 @@ def open_camera(driver: str, name: str, **settings: Any) -> Camera:
 
 
 def open_trigger(port: str, *, rate_hz: float, width_us: float) -> Trigger:
-    """A trigger object (not yet opened) for ``port``."""
-    scheme = port.split("://", 1)[0] if "://" in port else "serial"
+    """A trigger object (not yet opened) for ``port``.
+
+    A port no driver takes raises :class:`~.base.NoDriverError`; one that
+    the config documents but this build cannot open yet (``auto``, a serial
+    device) says so, so that a config naming it fails clearly rather than
+    being ignored."""
+    scheme = trigger_scheme(port)
     try:
         factory = _triggers[scheme]
     except KeyError:
         known = trigger_schemes()
-        raise NoDriverError(
-            port,
-            f"no trigger driver for {scheme!r} ports (available: {', '.join(known) or 'none'})",
-            kind=scheme,
-            available=known,
-        ) from None
+        available = ", ".join(known) or "none"
+        if scheme in NOT_YET:
+            message = (
+                f"{NOT_YET[scheme]} not supported yet: this build has no {scheme!r} "
+                f"trigger driver (available: {available})"
+            )
+        else:
+            message = f"no trigger driver for {scheme!r} ports (available: {available})"
+        raise NoDriverError(port, message, kind=scheme, available=known) from None
     return factory(port, rate_hz=rate_hz, width_us=width_us)
 
 

@@ -127,9 +127,12 @@ class SimWorld:
         return world
 
     @classmethod
-    def remove(cls, channel: str) -> None:
+    def remove(cls, channel: str, world: SimWorld | None = None) -> None:
+        """Forget the world on ``channel``; with ``world``, only if it is still
+        that one (a rig rebuilt on the same channel keeps its new world)."""
         with cls._registry_lock:
-            cls._worlds.pop(channel, None)
+            if world is None or cls._worlds.get(channel) is world:
+                cls._worlds.pop(channel, None)
 
     # -- rendering ------------------------------------------------------------
     def view(self, side: str) -> SceneView:

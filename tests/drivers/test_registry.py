@@ -51,15 +51,65 @@ def test_unknown_camera_kind_is_no_driver_not_device_not_found() -> None:
     assert str(err) == "rig.left: no camera driver 'ueye9000' (available: sim)"
 
 
+def test_an_unknown_trigger_scheme_is_no_driver() -> None:
+    with pytest.raises(NoDriverError) as info:
+        registry.open_trigger("tcp://h:1", rate_hz=20.0, width_us=500.0)
+    err = info.value
+    assert (err.device, err.kind, err.available) == ("tcp://h:1", "tcp", ["sim"])
+    assert str(err) == "tcp://h:1: no trigger driver for 'tcp' ports (available: sim)"
+
+
 @pytest.mark.parametrize(
-    ("port", "scheme"), [("/dev/ttyACM0", "serial"), ("auto", "serial"), ("tcp://h:1", "tcp")]
+    ("port", "scheme", "what"),
+    [
+        ("/dev/ttyACM0", "serial", "serial trigger ports (the Arduino trigger board)"),
+        ("serial:///dev/ttyACM0", "serial", "serial trigger ports (the Arduino trigger board)"),
+        ("auto", "auto", "finding the trigger board by USB id (port: auto)"),
+    ],
 )
-def test_unknown_trigger_scheme_is_no_driver(port: str, scheme: str) -> None:
+def test_documented_ports_without_a_driver_yet_are_refused_saying_so(
+    port: str, scheme: str, what: str
+) -> None:
+    """drivers/config.py documents ``auto`` and serial ports; until the
+    Arduino driver registers them, asking for one fails, naming the port."""
     with pytest.raises(NoDriverError) as info:
         registry.open_trigger(port, rate_hz=20.0, width_us=500.0)
     err = info.value
     assert (err.device, err.kind, err.available) == (port, scheme, ["sim"])
-    assert str(err) == f"{port}: no trigger driver for {scheme!r} ports (available: sim)"
+    assert str(err) == (
+        f"{port}: {what} not supported yet: this build has no {scheme!r} trigger driver "
+        "(available: sim)"
+    )
+
+
+def test_a_registered_serial_driver_takes_the_documented_ports(monkeypatch) -> None:
+    monkeypatch.setattr(registry, "_triggers", dict(registry._triggers))
+    opened = []
+    registry.register_trigger("serial", lambda port, **kw: opened.append((port, kw)) or "t")
+    registry.register_trigger("auto", lambda port, **kw: opened.append((port, kw)) or "a")
+    assert registry.open_trigger("/dev/ttyACM0", rate_hz=20.0, width_us=500.0) == "t"
+    assert registry.open_trigger("auto", rate_hz=10.0, width_us=100.0) == "a"
+    assert opened == [
+        ("/dev/ttyACM0", {"rate_hz": 20.0, "width_us": 500.0}),
+        ("auto", {"rate_hz": 10.0, "width_us": 100.0}),
+    ]
+
+
+@pytest.mark.parametrize(
+    ("port", "match"),
+    [
+        ("", "must be auto, a serial device or a scheme://address, got ''"),
+        (" /dev/ttyACM0", "must be auto, a serial device or a scheme://address"),
+        ("SIM ://x", "must start with a URL scheme such as sim:// or serial://"),
+    ],
+)
+def test_the_trigger_config_refuses_ports_of_no_shape(port: str, match: str) -> None:
+    from pydantic import ValidationError
+    from rigsync.drivers.config import TriggerConfig
+
+    with pytest.raises(ValidationError, match=match):
+        TriggerConfig(port=port)
+    assert TriggerConfig(port="serial:///dev/ttyACM0").port == "serial:///dev/ttyACM0"
 
 
 def test_with_nothing_registered_the_message_says_none(monkeypatch) -> None:

@@ -1,0 +1,287 @@
+"""Device families: each turns its rig config into the parts of a running rig.
+
+A rig is a composition, not one shape: two triggered cameras (the uEye pair),
+one device whose frames hold both views (a ZED), two free-running cameras
+paired on host time (UVC, panoramic). A :class:`RigFamily` knows one or more
+rig kinds and builds, from the validated config, the :class:`RigParts`: the
+frame sources, the trigger or none, how to pair, the nominal latencies, and
+where the calibration comes from. The server asks :func:`build_rig` and never
+names a family, so adding one is its module, its config model and one
+:func:`register_family` (in :data:`BUILTIN` here, or an entry point of group
+``rigsync.families`` in another installed package, as python-can finds
+interfaces).
+
+A family does not load calibration files: ``drivers`` imports nothing above
+it. It says where the calibration is (:class:`CalibrationSource`) and the
+calibration side turns that into a ``StereoCalibration``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal, Protocol, get_args, runtime_checkable
+
+from .base import Camera, NoDriverError, Trigger
+
+if TYPE_CHECKING:
+    from .sim.scene import StereoGeometry
+
+log = logging.getLogger(__name__)
+
+ENTRY_POINT_GROUP = "rigsync.families"
+
+Pairing = Literal["trigger", "frame_counter", "free_run", "side_by_side"]
+PAIRINGS: tuple[str, ...] = get_args(Pairing)
+
+#: rig families that ship with rigsync, ``module:attribute`` (imported on first use)
+BUILTIN: dict[str, str] = {"sim": "rigsync.drivers.sim.family:FAMILY"}
+
+
+@dataclass(frozen=True)
+class CalibrationSource:
+    """Where a rig's stereo calibration comes from, for the calibration side
+    to load: ``file`` (a calibration file, ``path``), ``factory`` (the
+    device's own calibration: its ``serial`` to look up, or a ``path`` to the
+    factory file) or ``geometry`` (the exact geometry of a simulated rig).
+    ``image_size`` is (width, height) of one view; ``description`` says where
+    the numbers came from, as ``GET /rigs/{rig}`` shows it."""
+
+    kind: Literal["file", "factory", "geometry"]
+    image_size: tuple[int, int]
+    description: str
+    path: Path | None = None
+    serial: str | None = None
+    geometry: StereoGeometry | None = None
+
+    def __post_init__(self) -> None:
+        needs = {
+            "file": self.path is not None,
+            "factory": self.path is not None or self.serial is not None,
+            "geometry": self.geometry is not None,
+        }
+        if self.kind not in needs:
+            raise ValueError(
+                f"calibration source kind must be one of {', '.join(needs)}, got {self.kind!r}"
+            )
+        if not needs[self.kind]:
+            what = {"file": "a path", "factory": "a serial or a path", "geometry": "a geometry"}
+            raise ValueError(f"a {self.kind!r} calibration source needs {what[self.kind]}")
+
+    @classmethod
+    def file(cls, path: Path | str, image_size: tuple[int, int]) -> CalibrationSource:
+        return cls("file", image_size, f"file {path}", path=Path(path))
+
+    @classmethod
+    def exact(
+        cls, geometry: StereoGeometry, image_size: tuple[int, int], description: str
+    ) -> CalibrationSource:
+        return cls("geometry", image_size, description, geometry=geometry)
+
+    @classmethod
+    def factory(
+        cls,
+        image_size: tuple[int, int],
+        *,
+        serial: str | None = None,
+        path: Path | str | None = None,
+    ) -> CalibrationSource:
+        where = f"serial {serial}" if serial is not None else f"file {path}"
+        return cls(
+            "factory",
+            image_size,
+            f"factory calibration ({where})",
+            path=None if path is None else Path(path),
+            serial=serial,
+        )
+
+
+@dataclass
+class RigParts:
+    """What a family builds from a rig config; nothing is opened yet.
+
+    Frame sources are ``left`` and ``right`` cameras, or one ``stereo``
+    camera whose frames hold both views side by side. ``pairing`` says how
+    their frames become pairs: ``trigger`` (assigned to the ``trigger``'s
+    reported pulses), ``frame_counter`` (the cameras' own frame numbers, one
+    common trigger signal without pulse reports), ``free_run`` (nearest host
+    stamps) or ``side_by_side`` (one frame, two views). ``nominal_latency_ms``
+    holds, per source (``left``/``right`` or ``stereo``), the time from
+    exposure to the frame reaching the host. ``cleanup`` undoes what
+    building did beyond the devices (a sim world); call :meth:`release`.
+    """
+
+    name: str
+    kind: str
+    pairing: Pairing
+    calibration: CalibrationSource
+    nominal_latency_ms: dict[str, float]
+    left: Camera | None = None
+    right: Camera | None = None
+    stereo: Camera | None = None
+    trigger: Trigger | None = None
+    cleanup: Callable[[], None] | None = None
+    _released: bool = field(default=False, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        where = f"rig {self.name!r} ({self.kind})"
+        if self.pairing not in PAIRINGS:
+            raise ValueError(
+                f"{where}: pairing must be one of {', '.join(PAIRINGS)}, got {self.pairing!r}"
+            )
+        pair = self.left is not None and self.right is not None
+        if self.stereo is not None and (self.left is not None or self.right is not None):
+            raise ValueError(
+                f"{where}: either left and right cameras or one stereo source, not both"
+            )
+        if self.pairing == "side_by_side":
+            if self.stereo is None:
+                raise ValueError(f"{where}: side_by_side pairing needs a stereo source, got none")
+        elif not pair:
+            raise ValueError(f"{where}: {self.pairing} pairing needs left and right cameras")
+        if self.pairing == "trigger" and self.trigger is None:
+            raise ValueError(f"{where}: trigger pairing needs a trigger, got none")
+        expected = set(self.sources)
+        if set(self.nominal_latency_ms) != expected:
+            raise ValueError(
+                f"{where}: nominal_latency_ms must name {', '.join(sorted(expected))}, "
+                f"got {', '.join(sorted(self.nominal_latency_ms)) or 'none'}"
+            )
+
+    @property
+    def sources(self) -> dict[str, Camera]:
+        """The frame sources by role: ``left`` and ``right``, or ``stereo``."""
+        if self.stereo is not None:
+            return {"stereo": self.stereo}
+        assert self.left is not None and self.right is not None
+        return {"left": self.left, "right": self.right}
+
+    def release(self) -> None:
+        """Run :attr:`cleanup` once (after the devices are closed)."""
+        if self._released:
+            return
+        self._released = True
+        if self.cleanup is not None:
+            self.cleanup()
+
+
+@runtime_checkable
+class RigFamily(Protocol):
+    """A device family: the rig kinds it builds and how.
+
+    ``build`` takes the validated rig config (its ``name``, ``kind``,
+    ``cameras``, ``trigger``, ``calibration`` and the family's own blocks)
+    and raises :class:`~.base.DeviceError` or ``ValueError`` naming the rig
+    and the field when it cannot."""
+
+    kinds: tuple[str, ...]
+
+    def build(self, config: Any) -> RigParts: ...
+
+
+_families: dict[str, RigFamily] = {}
+_loaded = False
+_load_lock = threading.RLock()
+
+
+def register_family(family: RigFamily) -> None:
+    """Make ``family`` the builder of each kind in ``family.kinds``.
+
+    A kind already taken by another family is refused (``ValueError``
+    naming both): two families for one kind is an installation problem that
+    must not be settled by import order. Registering the same family again
+    does nothing."""
+    kinds = getattr(family, "kinds", None)
+    if (
+        not isinstance(kinds, tuple)
+        or not kinds
+        or not all(isinstance(k, str) and k for k in kinds)
+    ):
+        raise ValueError(
+            f"family {family!r}: kinds must be a non-empty tuple of names, got {kinds!r}"
+        )
+    if not callable(getattr(family, "build", None)):
+        raise ValueError(f"family {family!r}: has no build(config) method")
+    with _load_lock:
+        for kind in kinds:
+            other = _families.get(kind)
+            if other is not None and other is not family:
+                raise ValueError(
+                    f"rig kind {kind!r} already has a family ({other!r}), not {family!r}"
+                )
+        for kind in kinds:
+            _families[kind] = family
+
+
+def _family_object(obj: Any) -> RigFamily:
+    """An entry point or builtin may name a family instance or its class."""
+    return obj() if isinstance(obj, type) else obj
+
+
+def _load_builtin(spec: str) -> Any:
+    module, _, attr = spec.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def _ensure_loaded() -> None:
+    """Register the builtin families, then those of installed packages
+    (entry points of :data:`ENTRY_POINT_GROUP`), once. A plugin that fails
+    to load or to register is logged and skipped: one broken package must
+    not take every rig down."""
+    global _loaded
+    with _load_lock:
+        if _loaded:
+            return
+        for spec in BUILTIN.values():  # a broken builtin is a bug: raise, retry next time
+            register_family(_family_object(_load_builtin(spec)))
+        _loaded = True
+        try:
+            plugins = list(metadata.entry_points(group=ENTRY_POINT_GROUP))
+        except Exception as exc:
+            log.warning("rig family plugins not searched: %s: %s", type(exc).__name__, exc)
+            plugins = []
+        for ep in plugins:
+            try:
+                register_family(_family_object(ep.load()))
+            except Exception as exc:
+                log.warning(
+                    "rig family plugin %s (%s) skipped: %s: %s",
+                    ep.name,
+                    ep.value,
+                    type(exc).__name__,
+                    exc,
+                )
+
+
+def rig_kinds() -> list[str]:
+    """The rig kinds some family builds, sorted."""
+    _ensure_loaded()
+    return sorted(_families)
+
+
+def family_for(kind: str, *, rig: str | None = None) -> RigFamily:
+    """The family that builds ``kind``; :class:`~.base.NoDriverError` naming
+    the kinds there are when none does (``rig`` names the device in it)."""
+    _ensure_loaded()
+    family = _families.get(kind)
+    if family is None:
+        known = sorted(_families)
+        raise NoDriverError(
+            rig if rig is not None else kind,
+            f"no driver for rig kind {kind!r} yet (families: {', '.join(known) or 'none'})",
+            kind=kind,
+            available=known,
+        )
+    return family
+
+
+def build_rig(config: Any) -> RigParts:
+    """The parts of the rig ``config`` describes (its ``kind`` picks the
+    family); nothing is opened. The caller opens the devices and calls
+    :meth:`RigParts.release` when the rig is done."""
+    return family_for(config.kind, rig=config.name).build(config)
