@@ -110,7 +110,20 @@ class UEyePairCameras(_StereoSettings):
 
 
 class SimCameras(_StereoSettings):
-    """The two simulated cameras (uEye-like: gain 0..100)."""
+    """The two simulated cameras (uEye-like: gain 0..100). Each image carries
+    its trigger number in its top-left corner, so it is at least as wide."""
+
+    @field_validator("width")
+    @classmethod
+    def _holds_the_code(cls, v: int) -> int:
+        from .sim.code import WIDTH
+
+        if v < WIDTH:
+            raise ValueError(
+                f"must be at least {WIDTH} (the trigger number burnt into each sim image "
+                f"is {WIDTH} pixels wide), got {v}"
+            )
+        return v
 
 
 class ZedCameras(_Strict):

@@ -12,6 +12,7 @@ import numpy as np
 
 BITS = 32
 BLOCK = 8
+WIDTH = BITS * BLOCK  # the narrowest image the code fits in
 _WEIGHTS = (1 << np.arange(BITS - 1, -1, -1, dtype=np.uint64)).astype(np.uint64)
 
 

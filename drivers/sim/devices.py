@@ -260,6 +260,12 @@ class SimCamera(CameraBase):
     # -- CameraBase hooks -----------------------------------------------------
     def _open(self) -> None:
         world = SimWorld.get(self.channel)
+        if world.width < code.WIDTH or world.height < code.BLOCK:
+            raise DeviceConfigError(
+                self.name,
+                f"image {world.width}x{world.height} cannot hold the trigger code "
+                f"(at least {code.WIDTH}x{code.BLOCK})",
+            )
         if world.disconnected(self.side, world.scene_t):
             raise DeviceNotFound(self.name, "camera not on the bus (simulated disconnect)")
         self._world = world

@@ -114,3 +114,21 @@ def test_the_world_is_the_configured_scene() -> None:
         assert world.config == cfg and (world.width, world.height) == (752, 480)
     finally:
         parts.release()
+
+
+def test_sim_images_too_narrow_for_the_trigger_code_are_refused() -> None:
+    """Narrower than 256 pixels the sensor thread could not stamp its image
+    and no frame would ever come: refused at config load and at open."""
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match=r"must be at least 256 .* got 255"):
+        sim_rig("fam-narrow", cameras={"width": 255, "height": 240})
+    assert sim_rig("fam-narrow", cameras={"width": 256, "height": 240}).cameras.width == 256
+    SimWorld.create("fam-narrow", SimConfig(), 64, 48)
+    try:
+        cam = SimCamera("fam-narrow.left", channel="fam-narrow", side="left")
+        with pytest.raises(DeviceConfigError, match="image 64x48 cannot hold the trigger code"):
+            cam.open()
+        assert cam.state == "closed"
+    finally:
+        SimWorld.remove("fam-narrow")
