@@ -8,6 +8,13 @@ camera missed that trigger) and is dropped and counted on the side that is
 missing. A frame for a trigger older than the last emitted pair is late.
 Pairs therefore come out in trigger order, each trigger at most once.
 
+:class:`PairMatcher` is the contract every pairing strategy keeps (trigger
+sequence, device frame counter, approximate host time, one device with two
+views; see :mod:`rigsync.sync.strategies`): frames in, pairs out, and one
+:class:`PairStats` whose books always balance. Per side, every frame that
+reached the matcher is either in a pair, still pending, or dropped with a
+cause, so ``frames_in[side] == pairs + sum(dropped[side].values()) + pending``.
+
 The rig runtime feeds a :class:`Pairer` from one thread, but its stats are
 read from others (``GET /rigs/{rig}``): every update and :meth:`PairStats.as_dict`
 hold the stats' lock, so a reader never sees a pair counted without its skew,
@@ -16,14 +23,28 @@ and a second feeding thread could not lose a count.
 
 from __future__ import annotations
 
+import math
 import threading
+from abc import ABC, abstractmethod
+from bisect import bisect_left
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 from rigsync.drivers.base import Frame, TriggerPulse
 
 SIDES = ("left", "right")
 SKEW_BUCKETS_MS = (0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
+# Why a frame that reached the matcher left it without a pair:
+#   orphan      its partner never came (the other camera missed it, or it came too far apart)
+#   late        its trigger was already paired past
+#   duplicate   a second frame for one trigger / one counter value on one side
+#   stale       its stamp does not follow the previous frame's on the same side
+#   unassigned  nothing to pair it by yet (no pulse fits; counter offset not locked)
+# (queue full is counted by the runtime, before a frame reaches the matcher)
+DROP_CAUSES = ("orphan", "late", "duplicate", "stale", "unassigned")
+SKEW_WINDOW = 4096  # recent pairs whose skews give the percentiles
+OTHER = {"left": "right", "right": "left"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,9 +67,19 @@ class StereoPair:
         return self.pulse.host_ts_ns if self.pulse is not None else self.left.host_ts_ns
 
 
+def _empty_drops() -> dict[str, dict[str, int]]:
+    return {s: dict.fromkeys(DROP_CAUSES, 0) for s in SIDES}
+
+
 @dataclass
 class PairStats:
-    """What happened to every frame that reached the pairer."""
+    """What happened to every frame that reached the pairer.
+
+    ``frames_in`` and ``dropped`` count each side's own frames (the books
+    balance per side); the older fields count by the side that is *missing*
+    (``dropped_left``: the left image never came, so a right one was thrown
+    away) and are kept for the metrics and health views that read them.
+    """
 
     pairs: int = 0
     dropped_left: int = 0  # triggers whose left image never came (the right one did)
@@ -60,15 +91,59 @@ class PairStats:
     skew_counts: list[int] = field(default_factory=lambda: [0] * (len(SKEW_BUCKETS_MS) + 1))
     skew_sum_ms: float = 0.0
     skew_max_ms: float = 0.0
+    frames_in: dict[str, int] = field(default_factory=lambda: dict.fromkeys(SIDES, 0))
+    dropped: dict[str, dict[str, int]] = field(default_factory=_empty_drops)
 
     def __post_init__(self) -> None:
         self.lock = threading.Lock()  # held by every update and by as_dict
+        self._skews = np.zeros(SKEW_WINDOW, np.float64)  # signed, ms; a ring
+        self._skew_n = 0
+
+    def drop(self, side: str, cause: str, n: int = 1) -> None:
+        """Count ``n`` frames of ``side`` thrown away for ``cause`` (caller holds the lock)."""
+        self.dropped[side][cause] += n
+        if cause == "orphan":  # the other camera's frame is the one missing
+            if side == "left":
+                self.dropped_right += n
+            else:
+                self.dropped_left += n
+        elif cause == "unassigned":
+            if side == "left":
+                self.unassigned_left += n
+            else:
+                self.unassigned_right += n
+        elif cause == "late":
+            self.late += n
+        elif cause == "duplicate":
+            self.duplicates += n
 
     def add_skew(self, skew_ms: float) -> None:
         a = abs(skew_ms)
-        self.skew_counts[int(np.searchsorted(SKEW_BUCKETS_MS, a))] += 1
+        self.skew_counts[bisect_left(SKEW_BUCKETS_MS, a)] += 1
         self.skew_sum_ms += a
-        self.skew_max_ms = max(self.skew_max_ms, a)
+        if a > self.skew_max_ms:
+            self.skew_max_ms = a
+        self._skews[self._skew_n % SKEW_WINDOW] = skew_ms
+        self._skew_n += 1
+
+    def add_pair(self, pair: StereoPair) -> None:
+        """Count one emitted pair and its skew (caller holds the lock)."""
+        self.pairs += 1
+        self.add_skew((pair.right.host_ts_ns - pair.left.host_ts_ns) / 1e6)
+
+    def recent_skews_ms(self) -> np.ndarray:
+        """The signed skews (right minus left, ms) of the last pairs, oldest first."""
+        with self.lock:
+            n = self._skew_n
+            if n <= SKEW_WINDOW:
+                return self._skews[:n].copy()
+            i = n % SKEW_WINDOW
+            return np.concatenate([self._skews[i:], self._skews[:i]])
+
+    def balance(self, side: str) -> int:
+        """Frames of ``side`` neither paired nor dropped: what is still pending."""
+        with self.lock:
+            return self.frames_in[side] - self.pairs - sum(self.dropped[side].values())
 
     def as_dict(self) -> dict[str, object]:
         with self.lock:
@@ -79,6 +154,12 @@ class PairStats:
             f"le_{b:g}ms": n for b, n in zip(SKEW_BUCKETS_MS, self.skew_counts, strict=False)
         }
         buckets["gt_last"] = self.skew_counts[-1]
+        window = np.abs(self._skews[: min(self._skew_n, SKEW_WINDOW)])
+        p50, p99 = (
+            (float(np.percentile(window, 50)), float(np.percentile(window, 99)))
+            if window.size
+            else (None, None)
+        )
         return {
             "pairs": self.pairs,
             "dropped_left": self.dropped_left,
@@ -87,12 +168,83 @@ class PairStats:
             "duplicates": self.duplicates,
             "unassigned_left": self.unassigned_left,
             "unassigned_right": self.unassigned_right,
+            "frames_in": dict(self.frames_in),
+            "dropped": {s: dict(c) for s, c in self.dropped.items()},
             "skew_ms": {
                 "mean": self.skew_sum_ms / self.pairs if self.pairs else None,
                 "max": self.skew_max_ms if self.pairs else None,
+                "p50": p50,
+                "p99": p99,
+                "window": int(window.size),
                 "histogram": buckets,
             },
         }
+
+
+class PairMatcher(ABC):
+    """The contract of every pairing strategy.
+
+    ``push`` offers one frame and returns the pairs it completed (in order,
+    often none); ``expire`` lets a caller with a clock release what waiting
+    can no longer change; ``flush`` ends the stream: whatever can still pair
+    is returned, the rest is dropped and counted. ``stats`` is shared with
+    readers on other threads: updates happen under its lock.
+    """
+
+    kind: ClassVar[str]
+
+    def __init__(self) -> None:
+        self.stats = PairStats()
+
+    def push(self, side: str, frame: Frame) -> list[StereoPair]:
+        if side not in OTHER:
+            raise ValueError(f"side {side!r}: expected one of {', '.join(SIDES)}")
+        with self.stats.lock:
+            self.stats.frames_in[side] += 1
+            return self._push(side, frame)
+
+    def expire(self, now_ns: int) -> list[StereoPair]:
+        """Release what no frame stamped at or after ``now_ns`` (host clock)
+        could change. The caller promises no earlier-stamped frame is still
+        on its way, so pass the clock minus the worst delivery delay."""
+        with self.stats.lock:
+            return self._expire(now_ns)
+
+    def flush(self) -> list[StereoPair]:
+        """End of stream: pairs that need no later frame, the rest dropped."""
+        with self.stats.lock:
+            return self._flush()
+
+    def unassigned(self, side: str) -> None:
+        """Count a frame the caller refused before offering it (so it is in the books)."""
+        with self.stats.lock:
+            self.stats.frames_in[side] += 1
+            self.stats.drop(side, "unassigned")
+
+    @property
+    @abstractmethod
+    def pending(self) -> int:
+        """Frames held, waiting for a partner or a proof."""
+
+    @abstractmethod
+    def _push(self, side: str, frame: Frame) -> list[StereoPair]: ...
+
+    def _expire(self, now_ns: int) -> list[StereoPair]:
+        return []
+
+    @abstractmethod
+    def _flush(self) -> list[StereoPair]: ...
+
+
+def tolerance_from(fps: float | None, value_ns: int | None, name: str, fraction: float) -> int:
+    """A time window in ns: ``value_ns`` if given, else ``fraction`` of the frame period."""
+    if value_ns is not None:
+        if not (isinstance(value_ns, int) and value_ns > 0):
+            raise ValueError(f"{name}: {value_ns!r} ns, expected a positive integer")
+        return value_ns
+    if fps is None or not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps: {fps!r}, expected a positive frame rate (or give {name})")
+    return int(fraction * 1e9 / fps)
 
 
 class Pairer:
@@ -106,12 +258,14 @@ class Pairer:
         }
         self._last_emitted: int | None = None
 
+    @property
+    def pending(self) -> int:
+        return sum(len(p) for p in self._pending.values())
+
     def unassigned(self, side: str) -> None:
         with self.stats.lock:
-            if side == "left":
-                self.stats.unassigned_left += 1
-            else:
-                self.stats.unassigned_right += 1
+            self.stats.frames_in[side] += 1
+            self.stats.drop(side, "unassigned")
 
     def add(
         self,
@@ -123,19 +277,27 @@ class Pairer:
     ) -> StereoPair | None:
         """Offer one frame; returns the pair it completes, if any."""
         with self.stats.lock:
+            self.stats.frames_in[side] += 1
             return self._add(side, frame, seq, pulse, residual_ns)
+
+    def flush(self) -> None:
+        """End of stream: every half still waiting is an orphan."""
+        with self.stats.lock:
+            for side in SIDES:
+                self.stats.drop(side, "orphan", len(self._pending[side]))
+                self._pending[side].clear()
 
     def _add(
         self, side: str, frame: Frame, seq: int, pulse: TriggerPulse | None, residual_ns: int
     ) -> StereoPair | None:
         if self._last_emitted is not None and seq <= self._last_emitted:
-            self.stats.late += 1
+            self.stats.drop(side, "late")
             return None
         mine = self._pending[side]
         other_side = "right" if side == "left" else "left"
         if seq in mine:
             # two frames claim one trigger: keep the one that fits its pulse better
-            self.stats.duplicates += 1
+            self.stats.drop(side, "duplicate")
             if abs(residual_ns) >= abs(mine[seq][2]):
                 return None
         mine[seq] = (frame, pulse, residual_ns)
@@ -148,8 +310,7 @@ class Pairer:
         self._expire_before(seq)
         self._last_emitted = seq
         pair = StereoPair(seq, left[0], right[0], pulse or left[1] or right[1])
-        self.stats.pairs += 1
-        self.stats.add_skew(pair.skew_ns / 1e6)
+        self.stats.add_pair(pair)
         return pair
 
     def _expire_before(self, seq: int) -> None:
@@ -158,16 +319,10 @@ class Pairer:
             for old in [s for s in pending if s < seq]:
                 del pending[old]
                 # this side's frame waited in vain: the *other* camera missed it
-                if side == "left":
-                    self.stats.dropped_right += 1
-                else:
-                    self.stats.dropped_left += 1
+                self.stats.drop(side, "orphan")
 
     def _trim(self, side: str) -> None:
         pending = self._pending[side]
         while len(pending) > self.max_pending:
             del pending[min(pending)]
-            if side == "left":
-                self.stats.dropped_right += 1
-            else:
-                self.stats.dropped_left += 1
+            self.stats.drop(side, "orphan")
