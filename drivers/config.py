@@ -65,6 +65,11 @@ class _StereoSettings(_Strict):
     gain: Gain = 0.0
     auto_gain: bool = True
     gain_mirroring: bool = True
+    # the mirror writes the right camera only when the left's gain moved this much,
+    # at most once per interval (each write is a USB control transfer)
+    mirror_gain_step: Annotated[float, Field(ge=0.0, le=100.0)] = 0.5
+    mirror_interval_ms: Annotated[float, Field(ge=0.0, le=10_000.0)] = 20.0
+    mirror_exposure: bool = False
 
     @field_validator("exposure_ms")
     @classmethod
