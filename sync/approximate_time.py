@@ -38,19 +38,35 @@ class ApproximateTimePairer(PairMatcher):
     ``fps``: the nominal frame rate, for the default tolerance (half a
     period); ``tolerance_ns``: the widest spread a pair may have, instead.
     ``max_pending``: frames one side may hold while the other is silent; the
-    oldest beyond that is an orphan. ``seq`` of a pair is a running count.
+    oldest beyond that is an orphan. ``min_interval_ns``: the least time
+    between two host stamps of one camera, if the caller can promise one
+    (ApproximateTime's inter-message lower bound): a pair is then emitted as
+    soon as the earlier side's next frame could not come near enough to
+    change it, instead of waiting for that frame (about a frame period).
+    Leave it None where USB bursts can bunch host stamps. ``seq`` of a pair
+    is a running count.
     """
 
     kind = "free_run"
 
     def __init__(
-        self, fps: float | None = None, *, tolerance_ns: int | None = None, max_pending: int = 16
+        self,
+        fps: float | None = None,
+        *,
+        tolerance_ns: int | None = None,
+        max_pending: int = 16,
+        min_interval_ns: int | None = None,
     ) -> None:
         super().__init__()
         self.tolerance_ns = tolerance_from(fps, tolerance_ns, "tolerance_ns", 0.5)
         if max_pending < 2:
             raise ValueError(f"max_pending: {max_pending}, expected at least 2")
         self.max_pending = max_pending
+        if min_interval_ns is not None and not (
+            isinstance(min_interval_ns, int) and min_interval_ns > 0
+        ):
+            raise ValueError(f"min_interval_ns: {min_interval_ns!r}, expected a positive integer")
+        self.min_interval_ns = min_interval_ns
         self._queues: dict[str, deque[Frame]] = {"left": deque(), "right": deque()}
         self._last_ts: dict[str, int | None] = {"left": None, "right": None}
 
@@ -98,6 +114,7 @@ class ApproximateTimePairer(PairMatcher):
         left, right = self._queues["left"], self._queues["right"]
         tol = self.tolerance_ns
         stats = self.stats
+        bound = self.min_interval_ns
         while left and right:
             tl, tr = left[0].host_ts_ns, right[0].host_ts_ns
             if tl <= tr:
@@ -113,8 +130,13 @@ class ApproximateTimePairer(PairMatcher):
                     a.popleft()
                     stats.drop(a_side, "orphan")
                     continue
-            elif not final and (horizon_ns is None or horizon_ns - tb < gap):
-                break  # a's successor may still fit b better: wait for it
+            elif not final:
+                # the earliest a's successor can be stamped
+                soonest = horizon_ns
+                if bound is not None and (soonest is None or a[0].host_ts_ns + bound > soonest):
+                    soonest = a[0].host_ts_ns + bound
+                if soonest is None or soonest - tb < gap:
+                    break  # a's successor may still fit b better: wait for it
             pair = StereoPair(stats.pairs, left.popleft(), right.popleft(), None)
             stats.add_pair(pair)
             out.append(pair)

@@ -91,3 +91,21 @@ def test_service_clients_benchmark_reports_each_phase() -> None:
         assert p["clients"] == 2 and p["failed"] == 0
         assert positive(p["requests_per_s"]) and positive(p["pairs_per_s"])
         assert p["ratio_to_idle"] == pytest.approx(p["pairs_per_s"] / report["idle_pairs_per_s"])
+
+
+def test_pairing_benchmark_reports_every_strategy() -> None:
+    report = run("pairing.py", "--exposures", "300", "--repeat", "1")
+    kinds = {"trigger", "frame_counter", "free_run", "free_run_bounded", "side_by_side"}
+    assert set(report["strategies"]) == kinds
+    for kind, s in report["strategies"].items():
+        # 300 exposures, 5 % drops per side: most pair, never more than exposures
+        assert 200 < s["pairs"] <= 300, kind
+        assert s["pairs"] <= s["frames"] <= 2 * 300
+        assert positive(s["pairs_per_s"]) and positive(s["us_per_pair"])
+        assert s["pairs_per_s"] * s["us_per_pair"] == pytest.approx(1e6)
+        assert positive(s["latency_us"]["p50"]) and s["latency_us"]["p99"] >= s["latency_us"]["p50"]
+        wait = s["wait_ms"]
+        assert all(math.isfinite(v) and v >= 0 for v in wait.values())
+    # approximate time waits for the earlier side's next frame: about a period
+    assert 20 < report["strategies"]["free_run"]["wait_ms"]["p50"] < 45
+    assert report["strategies"]["free_run_bounded"]["wait_ms"]["p99"] == 0

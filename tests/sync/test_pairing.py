@@ -96,3 +96,36 @@ def test_device_clock_refuses_a_stale_frame_and_locks_on_agreement() -> None:
     shifted = frame(7 * 50 + 20, device_ms=6 * 50 + offset)  # device says: pulse 6's image
     assert book.assign(shifted, timing) is None
     assert timing.clock.rejected == 1
+
+
+def test_books_balance_per_side() -> None:
+    """Every frame offered is paired, dropped with a cause, or still pending."""
+    p = Pairer(max_pending=2)
+    f = frame(0)
+    p.add("left", f, 1)
+    p.add("left", f, 1, residual_ns=5)  # duplicate, kept out
+    p.add("right", f, 2)
+    p.unassigned("right")
+    p.add("left", f, 3)
+    p.add("right", f, 3)  # pairs 3: left 1 and right 2 are orphans
+    p.add("left", f, 2)  # late
+    p.add("right", f, 4)
+    assert p.pending == 1
+    p.flush()
+    assert p.stats.frames_in == {"left": 4, "right": 4}
+    assert p.stats.dropped["left"] == {
+        "orphan": 1,
+        "late": 1,
+        "duplicate": 1,
+        "stale": 0,
+        "unassigned": 0,
+    }
+    assert p.stats.dropped["right"] == {
+        "orphan": 2,
+        "late": 0,
+        "duplicate": 0,
+        "stale": 0,
+        "unassigned": 1,
+    }
+    for side in ("left", "right"):
+        assert p.stats.balance(side) == 0

@@ -445,3 +445,29 @@ def test_make_pairer_names_what_is_wrong() -> None:
         make_pairer("side_by_side", colour=True)
     with pytest.raises(ValueError, match="max_counter_gap: 40000"):
         make_pairer("frame_counter", fps=30.0, modulus=2**16, max_counter_gap=40_000)
+
+
+def test_approximate_time_with_a_minimum_interval_emits_without_waiting() -> None:
+    """With a promise that one camera's stamps are at least half a period
+    apart, a pair comes out on its later frame's push, and the pairs are the
+    same as when waiting for proof."""
+    keep_l, keep_r = drops(6)
+    events: list[Event] = []
+    for k in range(N):
+        if keep_l[k]:
+            events.append((k * P, 0, "left", frame(k, k * P, "left")))
+        if keep_r[k]:
+            events.append((k * P + 3 * MS, 1, "right", frame(k, k * P + 3 * MS, "right")))
+    waited = feed(ApproximateTimePairer(FPS), list(events))
+    m = ApproximateTimePairer(FPS, min_interval_ns=P // 2)
+    at_once = 0
+    pairs: list[StereoPair] = []
+    for _, _, side, f in sorted(events, key=lambda e: (e[0], e[1])):
+        out = m.push(side, f)  # type: ignore[arg-type]
+        at_once += sum(1 for p in out if f is p.left or f is p.right)
+        pairs += out
+    pairs += m.flush()
+    assert [(truth(p.left), truth(p.right)) for p in pairs] == [
+        (truth(p.left), truth(p.right)) for p in waited
+    ]
+    assert at_once == len(pairs) > 0.85 * N
