@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Installs the Debian packages that the hardware-simulation tests need (the AVR
-# toolchain and simavr for the trigger firmware). Runs only as root with apt-get;
-# otherwise it says why and leaves the tests to skip (or fail under CI=true).
+# toolchain and simavr for the trigger firmware) and the independent checkers the
+# tests run (prometheus for promtool, which checks the /metrics exposition).
+# Runs only as root with apt-get; otherwise it says why and leaves the tests to
+# skip (or fail under CI=true).
 set -euo pipefail
-packages=(gcc-avr avr-libc binutils-avr simavr libsimavr-dev libelf-dev pkg-config)
+packages=(gcc-avr avr-libc binutils-avr simavr libsimavr-dev libelf-dev pkg-config prometheus)
 
 missing=()
 for p in "${packages[@]}"; do

@@ -110,3 +110,92 @@ class RigDetail(RigSummary):
         description="automatic re-rectification: threshold, corrections applied, and the "
         "row error before and after the last one"
     )
+
+
+class RigStateSince(BaseModel):
+    state: str = Field(description="starting | running | degraded | stopped | failed")
+    reason: str | None = Field(description="why the rig is not simply running")
+    since: str = Field(description="when the rig entered this state (ISO 8601, UTC)")
+    for_s: float = Field(description="seconds in this state")
+
+
+class Rates(BaseModel):
+    """Events per second over the last few seconds (null before two readings)."""
+
+    window_s: float | None = Field(description="the span the rates were taken over")
+    trigger_pulses: float | None
+    frames_left: float | None
+    frames_right: float | None
+    pairs: float | None
+    processed_pairs: float | None
+
+
+class FrameDrop(BaseModel):
+    """Frames thrown away before pairing, counted on the side they came from."""
+
+    side: str = Field(description="left | right | unknown (the count does not record it)")
+    cause: str = Field(description="orphan | unassigned | late | duplicate | stale | queue_full")
+    frames: int
+
+
+class Skew(BaseModel):
+    """Absolute arrival-time difference of a pair's frames, in seconds."""
+
+    pairs: int = Field(description="recent published pairs the percentiles are taken over")
+    p50_s: float | None
+    p99_s: float | None
+    max_s: float | None = Field(description="largest of those recent pairs")
+    max_ever_s: float | None = Field(description="largest of every pair the rig has made")
+
+
+class Gain(BaseModel):
+    master: float | None = Field(description="the left (auto gain) camera's, newest pair")
+    slave: float | None = Field(description="the right camera's, newest pair")
+    mismatch: float | None = Field(description="|master - slave|")
+    mirroring: bool
+    writes: int = Field(description="gain writes that mirrored the master")
+
+
+class DeviceStatus(BaseModel):
+    name: str
+    state: str = Field(description="closed | ok | reconnecting")
+    errors: int
+    reconnects: int
+    timeouts: int
+    frames: int | None = Field(description="frames the driver delivered (cameras that count)")
+    last_error: str | None
+
+
+class LastError(BaseModel):
+    stage: str
+    error: str
+    type: str
+    at: str = Field(description="ISO 8601, UTC")
+    age_s: float
+
+
+class RigHealth(BaseModel):
+    """One rig's health: what ``/metrics`` exports, as figures a person reads."""
+
+    name: str
+    state: RigStateSince
+    rates: Rates
+    pairs: int
+    processed_pairs: int
+    frame_drops: list[FrameDrop]
+    missing_frames: dict[str, int] = Field(
+        description="per side, triggers whose frame of that side never came (the other did)"
+    )
+    pair_drops: dict[str, int] = Field(
+        description="pairs made but not published: queue_full, compute_error, publish_error"
+    )
+    skew: Skew
+    gain: Gain
+    clock_offset_s: dict[str, float | None] = Field(
+        description="per camera, device clock minus trigger clock where the camera stamps "
+        "its frames (null where it does not, or before the offset is locked)"
+    )
+    devices: dict[str, DeviceStatus]
+    thread_errors: dict[str, int]
+    last_error: LastError | None
+    error: str | None = Field(description="why the rig could not start")

@@ -170,6 +170,9 @@ class ManagedRig:
         self.stuck_threads: list[str] = []
         self._closers: list[Callable[[], None]] = []
         self._next_check_s = 2.0
+        # called with (rig, pair, result) on the publishing thread for every
+        # published pair (the metrics' histograms); must be quick
+        self.on_publish: list[Callable[[ManagedRig, StereoPair, Result], None]] = []
 
     # -- lifecycle ------------------------------------------------------------------
     def start(self) -> None:
@@ -458,6 +461,8 @@ class ManagedRig:
         with self._new_result:
             self._latest = latest
             self._new_result.notify_all()
+        for observe in self.on_publish:
+            observe(self, pair, result)
 
     # -- readers ------------------------------------------------------------------------
     @property

@@ -1,0 +1,400 @@
+"""Prometheus metrics and the health figures of the rigs.
+
+Counters and gauges are read from the rigs' own live counters at scrape time
+(:class:`RigCollector`), so nothing is counted twice and a scrape can never
+disagree with ``GET /rigs/{rig}``. What needs every pair's value — pipeline
+stage times, trigger-to-result latency — goes into real histograms observed as
+each pair is published (:meth:`RigMetrics.observe`, hooked into the manager).
+The skew histogram is built from the pairer's own skew buckets, so it counts
+every pair made (also those processing later dropped) and its ``_count`` is
+``rigsync_pairs_total`` exactly.
+
+Each app has its own :class:`~prometheus_client.CollectorRegistry`: two apps
+in one process (tests, or several services) never share or clash over series.
+
+:class:`HealthTracker` samples each rig a few times a second: when its state
+last changed (the state is computed on read, so only sampling sees a
+transition) and the counters the recent rates are taken from.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+from prometheus_client import CollectorRegistry, Histogram
+from prometheus_client.core import (
+    CounterMetricFamily,
+    GaugeMetricFamily,
+    HistogramMetricFamily,
+    InfoMetricFamily,
+    Metric,
+)
+from prometheus_client.registry import Collector
+from rigsync.depth.pipeline import Result
+from rigsync.drivers.base import now_ns
+from rigsync.drivers.version import version
+from rigsync.sync.pairing import SKEW_BUCKETS_MS, StereoPair
+
+from .manager import ManagedRig, RigManager
+
+log = logging.getLogger(__name__)
+
+RIG_STATES = ("starting", "running", "degraded", "stopped", "failed")
+SIDES = ("left", "right")
+STAGE_BUCKETS_S = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
+LATENCY_BUCKETS_S = (0.01, 0.025, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 2.5, 5.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Drop:
+    """Frames of one side thrown away for one cause. ``side`` is ``unknown``
+    where the count does not record which camera the frame came from."""
+
+    side: str
+    cause: str
+    frames: int
+
+
+def frame_drops(rig: ManagedRig) -> list[Drop]:
+    """Every frame thrown away between a camera and a pair, counted on the
+    side it came from, by cause: the one list both ``/metrics`` and
+    ``/rigs/{rig}/health`` show.
+
+    ``orphan``: its partner never came (the other camera missed the
+    trigger); ``unassigned``: nothing to pair it by (no pulse fits);
+    ``late``: its trigger was already paired past; ``duplicate``: a second
+    frame for one trigger on one side; ``stale``: its stamp does not follow
+    the previous frame's; ``queue_full``: the pairing thread fell behind and
+    the oldest frame was dropped (side ``unknown``: the queue holds both)."""
+    runtime = rig.runtime
+    if runtime is None:
+        return []
+    stats = runtime.pairer.stats
+    with stats.lock:
+        by_side = getattr(stats, "dropped", None)  # per side and cause, where the pairer keeps it
+        if isinstance(by_side, dict):
+            drops = [
+                Drop(side, cause, int(n))
+                for side, causes in by_side.items()
+                for cause, n in causes.items()
+            ]
+        else:
+            drops = [
+                Drop("left", "orphan", stats.dropped_right),  # the right frame never came
+                Drop("right", "orphan", stats.dropped_left),
+                Drop("left", "unassigned", stats.unassigned_left),
+                Drop("right", "unassigned", stats.unassigned_right),
+                Drop("unknown", "late", stats.late),
+                Drop("unknown", "duplicate", stats.duplicates),
+            ]
+    drops.append(Drop("unknown", "queue_full", runtime.counters.queue_drops))
+    return drops
+
+
+def missing_frames(rig: ManagedRig) -> dict[str, int]:
+    """Per side, the triggers whose frame of that side never came while the
+    other side's did: a camera's missed triggers, as the host sees them."""
+    runtime = rig.runtime
+    if runtime is None:
+        return {}
+    stats = runtime.pairer.stats
+    with stats.lock:
+        return {"left": stats.dropped_left, "right": stats.dropped_right}
+
+
+def camera_frames(rig: ManagedRig) -> dict[str, int]:
+    """Frames each camera delivered to the host (the driver's own count,
+    where the driver keeps one)."""
+    runtime = rig.runtime
+    if runtime is None:
+        return {}
+    out: dict[str, int] = {}
+    for side, camera in runtime.cameras.items():
+        stats = getattr(camera, "stats", None)
+        frames = getattr(stats, "frames", None)
+        if isinstance(frames, int):
+            out[side] = frames
+    return out
+
+
+def gains(rig: ManagedRig) -> tuple[float | None, float | None]:
+    """The master (left) and slave (right) gain of the newest pair."""
+    if rig.runtime is None:
+        return None, None
+    c = rig.runtime.counters
+    return c.last_gain_left, c.last_gain_right
+
+
+# -- the collector ---------------------------------------------------------------------
+class RigCollector(Collector):
+    """Counters and gauges of every rig, read live at each scrape."""
+
+    def __init__(self, manager: RigManager) -> None:
+        self.manager = manager
+
+    def describe(self) -> list[Metric]:
+        return []  # no fixed set of series: the registry must not collect at register time
+
+    def collect(self) -> Iterator[Metric]:
+        info = InfoMetricFamily("rigsync", "The running rigsync service.")
+        info.add_metric([], {"version": version()})
+        yield info
+
+        def counter(name: str, doc: str, labels: tuple[str, ...] = ()) -> CounterMetricFamily:
+            return CounterMetricFamily(name, doc, labels=["rig", *labels])
+
+        def gauge(name: str, doc: str, labels: tuple[str, ...] = ()) -> GaugeMetricFamily:
+            return GaugeMetricFamily(name, doc, labels=["rig", *labels])
+
+        state = gauge(
+            "rigsync_rig_state", "1 for the rig's current state, 0 for the others.", ("state",)
+        )
+        pairs = counter("rigsync_pairs", "Stereo pairs made: both frames of one trigger.")
+        processed = counter(
+            "rigsync_processed_pairs", "Pairs processed (depth, scans) and published."
+        )
+        pairs_dropped = counter(
+            "rigsync_pairs_dropped",
+            "Pairs made but not published: processing fell behind (queue_full) or failed.",
+            ("cause",),
+        )
+        frames = counter("rigsync_frames", "Frames the cameras delivered to the host.", ("side",))
+        dropped = counter(
+            "rigsync_frames_dropped",
+            "Frames thrown away before pairing, on the side they came from, by cause "
+            "(orphan, unassigned, late, duplicate, stale, queue_full).",
+            ("side", "cause"),
+        )
+        missing = counter(
+            "rigsync_frames_missing",
+            "Triggers whose frame of this side never came while the other side's did.",
+            ("side",),
+        )
+        pulses = counter("rigsync_trigger_pulses", "Trigger pulses reported to the host.")
+        skew = HistogramMetricFamily(
+            "rigsync_pair_skew_seconds",
+            "Absolute arrival-time difference of a pair's two frames, every pair made.",
+            labels=["rig"],
+        )
+        gain = gauge("rigsync_gain", "Gain of the newest pair's frame (left = master).", ("side",))
+        mismatch = gauge("rigsync_gain_mismatch", "Absolute master minus slave gain, newest pair.")
+        gain_writes = counter("rigsync_gain_writes", "Gain writes that mirrored the master.")
+        rect = gauge(
+            "rigsync_rectification_error_pixels",
+            "Median row difference of feature matches after rectification (newest check).",
+        )
+        thread_errors = counter(
+            "rigsync_thread_errors", "Unexpected exceptions in the rig's threads.", ("stage",)
+        )
+        dev_errors = counter("rigsync_device_errors", "Failed device calls.", ("device",))
+        dev_reconnects = counter("rigsync_device_reconnects", "Devices reopened.", ("device",))
+        dev_timeouts = counter(
+            "rigsync_device_timeouts", "Reads that timed out on a device.", ("device",)
+        )
+        for name, rig in self.manager.rigs.items():
+            current = rig.state
+            for s in RIG_STATES:
+                state.add_metric([name, s], 1.0 if s == current else 0.0)
+            runtime = rig.runtime
+            if runtime is None:
+                continue
+            stats = runtime.pairer.stats
+            with stats.lock:
+                n_pairs = stats.pairs
+                counts = list(stats.skew_counts)
+                skew_sum_s = stats.skew_sum_ms / 1e3
+            pairs.add_metric([name], n_pairs)
+            cumulative = np.cumsum(counts).tolist()
+            bounds = zip(SKEW_BUCKETS_MS, cumulative[:-1], strict=True)
+            buckets = [(f"{b / 1e3:g}", float(n)) for b, n in bounds]
+            buckets.append(("+Inf", float(cumulative[-1])))
+            skew.add_metric([name], buckets, skew_sum_s)
+            c = runtime.counters.as_dict()
+            processed.add_metric([name], c["processed"])
+            pairs_dropped.add_metric([name, "queue_full"], c["pipeline_drops"])
+            pairs_dropped.add_metric([name, "compute_error"], c["process_errors"])
+            pairs_dropped.add_metric([name, "publish_error"], c["publish_errors"])
+            for side, n in camera_frames(rig).items():
+                frames.add_metric([name, side], n)
+            for d in frame_drops(rig):
+                dropped.add_metric([name, d.side, d.cause], d.frames)
+            for side, n in missing_frames(rig).items():
+                missing.add_metric([name, side], n)
+            pulses.add_metric([name], runtime.book.pulses_seen)
+            master, slave = c["last_gain_left"], c["last_gain_right"]
+            for side, value in zip(SIDES, (master, slave), strict=True):
+                if value is not None:
+                    gain.add_metric([name, side], value)
+            if master is not None and slave is not None:
+                mismatch.add_metric([name], abs(master - slave))
+            gain_writes.add_metric([name], c["gain_updates"])
+            if rig.rectification is not None:
+                rect.add_metric([name], rig.rectification.error_px)
+            for stage, n in sorted(runtime.errors.counts.items()):
+                thread_errors.add_metric([name, stage], n)
+            for key, h in runtime.health.items():
+                dev_errors.add_metric([name, key], h.errors)
+                dev_reconnects.add_metric([name, key], h.reconnects)
+                dev_timeouts.add_metric([name, key], h.timeouts)
+        yield from (state, pairs, processed, pairs_dropped, frames, dropped, missing, pulses)
+        yield skew
+        yield from (gain, mismatch, gain_writes, rect, thread_errors)
+        yield from (dev_errors, dev_reconnects, dev_timeouts)
+
+
+# -- health over time --------------------------------------------------------------------
+RATE_KEYS = ("trigger_pulses", "frames_left", "frames_right", "pairs", "processed_pairs")
+
+
+def rate_counts(rig: ManagedRig) -> dict[str, int] | None:
+    """The counters the rates are taken from, now."""
+    runtime = rig.runtime
+    if runtime is None:
+        return None
+    frames = camera_frames(rig)
+    return {
+        "trigger_pulses": runtime.book.pulses_seen,
+        "frames_left": frames.get("left", 0),
+        "frames_right": frames.get("right", 0),
+        "pairs": runtime.pairer.stats.pairs,
+        "processed_pairs": runtime.counters.processed,
+    }
+
+
+@dataclass
+class _RigTrack:
+    state: str
+    since_wall: float
+    since_monotonic: float
+    samples: deque[tuple[float, dict[str, int]]]
+    skews_s: deque[float]
+
+
+class HealthTracker:
+    """When each rig's state last changed, its counters over the last
+    seconds, and the skews of its last published pairs."""
+
+    SAMPLE_S = 0.2
+    WINDOW_S = 5.0
+    SKEW_WINDOW = 512
+
+    def __init__(self, manager: RigManager) -> None:
+        self.manager = manager
+        now_wall, now = time.time(), time.monotonic()
+        keep = int(2 * self.WINDOW_S / self.SAMPLE_S) + 2
+        self._tracks = {
+            name: _RigTrack(
+                rig.state, now_wall, now, deque(maxlen=keep), deque(maxlen=self.SKEW_WINDOW)
+            )
+            for name, rig in manager.rigs.items()
+        }
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="rigsync-health", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.SAMPLE_S):
+            try:
+                self.sample()
+            except Exception:  # a bad reading must not end the sampling
+                log.exception("health sampling failed")
+
+    def sample(self) -> None:
+        """Note each rig's state (and when it changed) and its counters."""
+        for name, rig in self.manager.rigs.items():
+            self.state_of(name, rig)
+            counts = rate_counts(rig)
+            if counts is not None:
+                with self._lock:
+                    self._tracks[name].samples.append((time.monotonic(), counts))
+
+    def state_of(self, name: str, rig: ManagedRig) -> tuple[str, float, float]:
+        """The rig's state, and the wall and monotonic time it entered it
+        (first seen by sampling, so up to :attr:`SAMPLE_S` late)."""
+        state = rig.state
+        with self._lock:
+            track = self._tracks[name]
+            if state != track.state:
+                track.state, track.since_wall, track.since_monotonic = (
+                    state,
+                    time.time(),
+                    time.monotonic(),
+                )
+            return track.state, track.since_wall, track.since_monotonic
+
+    def rates(self, name: str, rig: ManagedRig) -> tuple[dict[str, float | None], float | None]:
+        """Events per second over about the last :attr:`WINDOW_S` seconds, and
+        the window they were taken over (None before two readings)."""
+        now, counts = time.monotonic(), rate_counts(rig)
+        with self._lock:
+            samples = list(self._tracks[name].samples)
+        recent = [s for s in samples if now - s[0] <= self.WINDOW_S]
+        base = recent[0] if recent else (samples[-1] if samples else None)
+        if counts is None or base is None or now - base[0] <= 0.0:
+            return dict.fromkeys(RATE_KEYS), None
+        dt = now - base[0]
+        return {k: (counts[k] - base[1][k]) / dt for k in RATE_KEYS}, dt
+
+    def observe_skew(self, name: str, skew_s: float) -> None:
+        with self._lock:
+            self._tracks[name].skews_s.append(skew_s)
+
+    def skews(self, name: str) -> np.ndarray:
+        with self._lock:
+            return np.array(self._tracks[name].skews_s, dtype=float)
+
+
+class RigMetrics:
+    """The metrics and health figures of one app's rigs."""
+
+    def __init__(self, manager: RigManager) -> None:
+        self.manager = manager
+        self.registry = CollectorRegistry()
+        self.registry.register(RigCollector(manager))
+        self.stage_seconds = Histogram(
+            "rigsync_pipeline_stage_seconds",
+            "Time of each processing stage of a published pair.",
+            ["rig", "stage"],
+            buckets=STAGE_BUCKETS_S,
+            registry=self.registry,
+        )
+        self.latency_seconds = Histogram(
+            "rigsync_pair_latency_seconds",
+            "Trigger pulse (or left exposure) to published result, per published pair.",
+            ["rig"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=self.registry,
+        )
+        self.health = HealthTracker(manager)
+        for rig in manager.rigs.values():
+            rig.on_publish.append(self.observe)
+
+    def observe(self, rig: ManagedRig, pair: StereoPair, result: Result) -> None:
+        """Runs on the rig's publishing thread, once per published pair."""
+        for stage, ms in result.timings_ms.items():
+            self.stage_seconds.labels(rig.name, stage).observe(ms / 1e3)
+        self.latency_seconds.labels(rig.name).observe((now_ns() - pair.stamp_ns) / 1e9)
+        self.health.observe_skew(rig.name, abs(pair.skew_ns) / 1e9)
+
+    def start(self) -> None:
+        self.health.start()
+
+    def stop(self) -> None:
+        self.health.stop()

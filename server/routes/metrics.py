@@ -1,0 +1,31 @@
+"""``GET /metrics``: every rig's counters, gauges and histograms in the
+Prometheus text format, from the app's own registry."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Request
+from fastapi.responses import Response
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+from ..metrics import RigMetrics
+
+router = APIRouter(tags=["service"])
+
+
+async def get_metrics(request: Request) -> RigMetrics:
+    return request.app.state.metrics
+
+
+MetricsDep = Annotated[RigMetrics, Depends(get_metrics)]
+
+
+@router.get(
+    "/metrics",
+    summary="Prometheus metrics of every rig",
+    response_class=Response,
+    responses={200: {"content": {CONTENT_TYPE_LATEST: {}}, "description": "text exposition"}},
+)
+def metrics(m: MetricsDep) -> Response:
+    return Response(generate_latest(m.registry), media_type=CONTENT_TYPE_LATEST)
