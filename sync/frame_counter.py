@@ -130,11 +130,11 @@ class FrameCounterPairer(PairMatcher):
         for key in [k for k, f in theirs.items() if f.host_ts_ns < t - gate]:
             del theirs[key]  # no later frame of this side can come near it
             stats.drop(OTHER[side], "unassigned")
-        partner = None
-        for key, f in theirs.items():
-            if abs(f.host_ts_ns - t) <= gate:
-                partner = key
-                break
+        partner, nearest = None, gate + 1
+        for key, f in theirs.items():  # the nearest within the gate
+            d = abs(f.host_ts_ns - t)
+            if d < nearest:
+                partner, nearest = key, d
         if partner is None:
             mine = self._pending[side]
             mine[no] = frame
@@ -209,6 +209,11 @@ class FrameCounterPairer(PairMatcher):
                 return []
         mine[key] = frame
         return []
+
+    def _reopened(self, side: str) -> None:
+        # its counter may start anywhere, even a small step ahead: do not trust it
+        self._lose(f"{side} camera reopened")
+        self._last_no[side] = None
 
     def _orphans(self, side: str, n: int) -> None:
         self.stats.drop(side, "orphan", n)

@@ -221,6 +221,15 @@ class PairMatcher(ABC):
             self.stats.frames_in[side] += 1
             self.stats.drop(side, "unassigned")
 
+    def reopened(self, side: str) -> None:
+        """The camera of ``side`` was closed and opened again: whatever the
+        strategy learnt about its counter or clock no longer holds."""
+        with self.stats.lock:
+            self._reopened(side)
+
+    def _reopened(self, side: str) -> None:
+        return None
+
     @property
     @abstractmethod
     def pending(self) -> int:

@@ -88,6 +88,11 @@ class TriggerSequencePairer(PairMatcher):
     def add_pulse(self, pulse: TriggerPulse) -> None:
         self.book.add(pulse)
 
+    def reopened(self, side: str) -> None:
+        """A reopened camera restarts its clock; its latency is kept as the start."""
+        old = self.timing[side].latency.latency_ns
+        self.timing[side] = self.book.timing(None if old is None else int(old))
+
     def push(self, side: str, frame: Frame) -> list[StereoPair]:
         if side not in self.timing:
             raise ValueError(f"side {side!r}: expected one of {', '.join(SIDES)}")

@@ -471,3 +471,73 @@ def test_approximate_time_with_a_minimum_interval_emits_without_waiting() -> Non
         (truth(p.left), truth(p.right)) for p in waited
     ]
     assert at_once == len(pairs) > 0.85 * N
+
+
+def test_frame_counter_reopened_camera_is_not_trusted_even_a_small_step_ahead() -> None:
+    """A reopened right camera whose counter goes on 100 ahead (no jump to
+    see): told of the reopen, the pairer builds the lock again at once."""
+    keep = np.ones(600, bool)
+    keep_r = keep.copy()
+    keep_r[300:302] = False
+
+    def right_no(k: int) -> int:
+        return 7 + k + 100 * (k >= 302)
+
+    m = FrameCounterPairer(FPS, lock_pairs=4)
+    pairs: list[StereoPair] = []
+    events = sorted(counter_stream(keep, keep_r, right_no=right_no), key=lambda e: e[:2])
+    for _, _, side, f in events:
+        if side == "right" and truth(f) == 302:  # type: ignore[arg-type]
+            m.reopened("right")  # back, before its first frame
+        pairs += m.push(side, f)  # type: ignore[arg-type]
+    pairs += m.flush()
+    assert mixed(pairs) == []
+    assert (m.locks, m.losses) == (2, 1)
+    # left 302 waited under the old lock; 303..306 build the new one
+    assert sorted(truth(p.left) for p in pairs) == [*range(4, 300), *range(307, 600)]
+    assert_books_balance(m.stats, m.pending)
+
+
+def test_trigger_reopened_camera_restarts_its_clock_and_keeps_its_latency() -> None:
+    m = TriggerSequencePairer(rate_hz=FPS, nominal_latency_ns=20 * MS)
+    before = m.timing["right"]
+    m.reopened("right")
+    assert m.timing["right"] is not before and m.timing["left"] is not None
+    assert m.timing["right"].latency.latency_ns == 20 * MS
+    assert m.timing["right"].clock.offset_ns is None
+
+
+@pytest.mark.parametrize("kind", ["trigger", "frame_counter", "free_run"])
+def test_stale_first_frame_gives_no_off_by_one(kind: str) -> None:
+    """The uEye hands out one stale image (the previous exposure, -1) first,
+    shortly before the first real one: it must never be paired."""
+    n = 200
+    rng = np.random.default_rng(9)
+    lat = 20 * MS
+    events: list[Event] = []
+    offset_dev = 777 * MS  # the left camera's clock: pulse time + this
+    stale_t = lat - 8 * MS
+    stale = Frame(np.full((1, 1), -1, np.int64), stale_t, "left", -P + offset_dev, 999)
+    events.append((stale_t, 0, "left", stale))
+    for k in range(n):
+        events.append((k * P, -1, None, TriggerPulse(k, k * P)))
+        tl = k * P + lat + int(rng.uniform(0, 1) * MS)
+        tr = tl + 3 * MS
+        events.append(
+            (
+                tl,
+                0,
+                "left",
+                Frame(np.full((1, 1), k, np.int64), tl, "left", k * P + offset_dev, 1000 + k),
+            )
+        )
+        events.append((tr, 1, "right", frame(k, tr, "right", 7 + k)))
+    if kind == "trigger":
+        m: PairMatcher = TriggerSequencePairer(rate_hz=FPS, nominal_latency_ns=lat)
+    else:
+        m = make_pairer(kind, fps=FPS)  # type: ignore[arg-type]
+        events = [e for e in events if e[2] is not None]
+    pairs = feed(m, events)
+    assert mixed(pairs) == [] and all(truth(p.left) >= 0 for p in pairs)
+    assert len(pairs) > n - 10
+    assert_books_balance(m.stats, m.pending)
