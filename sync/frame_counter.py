@@ -39,7 +39,9 @@ class FrameCounterPairer(PairMatcher):
     """Pairs frames by ``Frame.frame_no`` once the counters' offset is locked.
 
     ``fps`` gives the default host-time gate (half a frame period), or pass
-    ``gate_ns``. ``modulus``: where the counters wrap (2**16, 2**32...).
+    ``gate_ns``. ``host_offset_ns``: how much later a right frame reaches the
+    host than its left partner, where the two cameras' delivery latencies
+    differ (the gate is applied around it). ``modulus``: where the counters wrap (2**16, 2**32...).
     ``lock_pairs``: consistent observations needed to lock the offset.
     ``max_counter_gap``: the largest forward step of one side's counter still
     taken as lost frames rather than a restart. ``relock_after``: orphans in
@@ -55,6 +57,7 @@ class FrameCounterPairer(PairMatcher):
         fps: float | None = None,
         *,
         gate_ns: int | None = None,
+        host_offset_ns: int = 0,
         modulus: int = 2**32,
         lock_pairs: int = 4,
         max_counter_gap: int = 1000,
@@ -63,6 +66,10 @@ class FrameCounterPairer(PairMatcher):
     ) -> None:
         super().__init__()
         self.gate_ns = tolerance_from(fps, gate_ns, "gate_ns", 0.5)
+        if not isinstance(host_offset_ns, int):
+            raise ValueError(f"host_offset_ns: {host_offset_ns!r}, expected an integer")
+        self.host_offset_ns = host_offset_ns
+        self._shift = {"left": 0, "right": host_offset_ns}  # to the left's delivery time
         for name, value, low in (
             ("modulus", modulus, 2),
             ("lock_pairs", lock_pairs, 1),
@@ -123,16 +130,17 @@ class FrameCounterPairer(PairMatcher):
 
     # -- unlocked: watch pairs close in host time until their offset repeats ---------
     def _acquire(self, side: str, frame: Frame, no: int) -> None:
-        t = frame.host_ts_ns
+        t = frame.host_ts_ns - self._shift[side]
+        so = self._shift[OTHER[side]]
         gate = self.gate_ns
         theirs = self._pending[OTHER[side]]
         stats = self.stats
-        for key in [k for k, f in theirs.items() if f.host_ts_ns < t - gate]:
+        for key in [k for k, f in theirs.items() if f.host_ts_ns - so < t - gate]:
             del theirs[key]  # no later frame of this side can come near it
             stats.drop(OTHER[side], "unassigned")
         partner, nearest = None, gate + 1
         for key, f in theirs.items():  # the nearest within the gate
-            d = abs(f.host_ts_ns - t)
+            d = abs(f.host_ts_ns - so - t)
             if d < nearest:
                 partner, nearest = key, d
         if partner is None:
@@ -167,12 +175,13 @@ class FrameCounterPairer(PairMatcher):
         theirs = self._pending[other]
         stats = self.stats
         partner = theirs.pop(key, None)
-        t = frame.host_ts_ns
+        t = frame.host_ts_ns - self._shift[side]
+        so = self._shift[other]
         if partner is not None:
-            if abs(partner.host_ts_ns - t) > self.gate_ns:
+            apart = abs(partner.host_ts_ns - so - t)
+            if apart > self.gate_ns:
                 stats.drop(other, "unassigned")
                 stats.drop(side, "unassigned")
-                apart = abs(partner.host_ts_ns - t)
                 self._lose(f"counters match ({key}) but host stamps are {apart} ns apart")
                 return []
             # everything older than the pair on either side waited in vain
@@ -192,7 +201,7 @@ class FrameCounterPairer(PairMatcher):
             stats.add_pair(pair)
             self._orphans_in_row = 0
             return [pair]
-        stale = [k for k, f in theirs.items() if f.host_ts_ns < t - self.gate_ns]
+        stale = [k for k, f in theirs.items() if f.host_ts_ns - so < t - self.gate_ns]
         for k in stale:
             del theirs[k]
         if stale:

@@ -111,6 +111,7 @@ def counter_stream(
     modulus: int = 2**32,
     right_no: Callable[[int], int | None] | None = None,
     seed: int = 5,
+    right_delay_ms: float = 0.0,
 ) -> list[Event]:
     """Master/slave: both expose at k*P; counters advance per exposure even
     when a frame is lost on the way to the host (``keep``)."""
@@ -122,7 +123,7 @@ def counter_stream(
             events.append((t, 0, "left", frame(k, t, "left", (left0 + k) % modulus)))
         no = (right0 + k) % modulus if right_no is None else right_no(k)
         if keep_r[k] and no is not None:
-            t = k * P + int(rng.uniform(3, 5) * MS)
+            t = k * P + int((rng.uniform(3, 5) + right_delay_ms) * MS)
             events.append((t, 1, "right", frame(k, t, "right", no)))
     return events
 
@@ -541,3 +542,16 @@ def test_stale_first_frame_gives_no_off_by_one(kind: str) -> None:
     assert mixed(pairs) == [] and all(truth(p.left) >= 0 for p in pairs)
     assert len(pairs) > n - 10
     assert_books_balance(m.stats, m.pending)
+
+
+def test_frame_counter_host_offset_for_cameras_delivered_apart() -> None:
+    """The right camera's frames reach the host 25 ms after the left's (more
+    than the gate at 30 fps): told so, it pairs every exposure; not told, host
+    time points at the next exposure and the lock is off by one (the control)."""
+    keep = np.ones(100, bool)
+    events = counter_stream(keep, keep, right_delay_ms=25.0)
+    told = FrameCounterPairer(FPS, host_offset_ns=25 * MS)
+    pairs = feed(told, list(events))
+    assert mixed(pairs) == [] and len(pairs) == 100 - 4
+    blind = feed(FrameCounterPairer(FPS), events)
+    assert len(mixed(blind)) > 50
