@@ -219,6 +219,21 @@ class FrameCounterPairer(PairMatcher):
         mine[key] = frame
         return []
 
+    def _expire(self, now_ns: int) -> list[StereoPair]:
+        """Frames whose partner, stamped at ``now_ns`` or later, would be out of the gate."""
+        for side in SIDES:
+            pending = self._pending[side]
+            # the partner's delivery time, on this side's clock, is at least this
+            soonest = now_ns - self._shift[OTHER[side]] + self._shift[side]
+            old = [k for k, f in pending.items() if soonest - f.host_ts_ns > self.gate_ns]
+            for k in old:
+                del pending[k]
+            if old and self.offset is None:
+                self.stats.drop(side, "unassigned", len(old))
+            elif old:
+                self._orphans(side, len(old))
+        return []
+
     def _reopened(self, side: str) -> None:
         # its counter may start anywhere, even a small step ahead: do not trust it
         self._lose(f"{side} camera reopened")

@@ -555,3 +555,21 @@ def test_frame_counter_host_offset_for_cameras_delivered_apart() -> None:
     assert mixed(pairs) == [] and len(pairs) == 100 - 4
     blind = feed(FrameCounterPairer(FPS), events)
     assert len(mixed(blind)) > 50
+
+
+def test_frame_counter_expire_releases_frames_of_a_silent_partner() -> None:
+    m = FrameCounterPairer(FPS, lock_pairs=1, relock_after=3, host_offset_ns=4 * MS)
+    m.push("left", frame(0, 0, "l", 10))
+    m.push("right", frame(0, 5 * MS, "r", 20))  # locks: right = left + 10
+    for k in (1, 2):
+        m.push("left", frame(k, k * P, "l", 10 + k))
+    # a right partner of left 2, stamped now or later, would be 4 ms + gate after it
+    m.expire(2 * P + 4 * MS + m.gate_ns)  # left 1's is late by a period: out
+    assert m.pending == 1 and m.stats.dropped["left"]["orphan"] == 1
+    m.expire(2 * P + 4 * MS + m.gate_ns + 1)
+    assert m.pending == 0 and m.stats.dropped["left"]["orphan"] == 2
+    assert m.offset == 10  # two orphans in a row: still locked (relock_after=3)
+    m.push("left", frame(3, 3 * P, "l", 13))
+    m.expire(4 * P)
+    assert m.offset is None and m.losses == 1  # the third gives the lock up
+    assert_books_balance(m.stats, m.pending)
