@@ -43,8 +43,11 @@ class ApproximateTimePairer(PairMatcher):
     (ApproximateTime's inter-message lower bound): a pair is then emitted as
     soon as the earlier side's next frame could not come near enough to
     change it, instead of waiting for that frame (about a frame period).
-    Leave it None where USB bursts can bunch host stamps. ``seq`` of a pair
-    is a running count.
+    Leave it None where USB bursts can bunch host stamps. ``host_offset_ns``:
+    how much later a right frame reaches the host than a left one exposed
+    with it, where the two cameras' delivery latencies differ; stamps are
+    compared around it (the recorded skew stays the raw difference). ``seq``
+    of a pair is a running count.
     """
 
     kind = "free_run"
@@ -56,6 +59,7 @@ class ApproximateTimePairer(PairMatcher):
         tolerance_ns: int | None = None,
         max_pending: int = 16,
         min_interval_ns: int | None = None,
+        host_offset_ns: int = 0,
     ) -> None:
         super().__init__()
         self.tolerance_ns = tolerance_from(fps, tolerance_ns, "tolerance_ns", 0.5)
@@ -67,6 +71,10 @@ class ApproximateTimePairer(PairMatcher):
         ):
             raise ValueError(f"min_interval_ns: {min_interval_ns!r}, expected a positive integer")
         self.min_interval_ns = min_interval_ns
+        if not isinstance(host_offset_ns, int):
+            raise ValueError(f"host_offset_ns: {host_offset_ns!r}, expected an integer")
+        self.host_offset_ns = host_offset_ns
+        self._shift = {"left": 0, "right": host_offset_ns}  # to the left's delivery time
         self._queues: dict[str, deque[Frame]] = {"left": deque(), "right": deque()}
         self._last_ts: dict[str, int | None] = {"left": None, "right": None}
 
@@ -92,10 +100,11 @@ class ApproximateTimePairer(PairMatcher):
         out = self._match(now_ns, False)
         for side, q in self._queues.items():
             # alone on its side: a partner would be stamped at now_ns or later
+            soonest = now_ns - self._shift[OTHER[side]] + self._shift[side]
             while (
                 q
                 and not self._queues[OTHER[side]]
-                and now_ns - q[0].host_ts_ns > (self.tolerance_ns)
+                and soonest - q[0].host_ts_ns > self.tolerance_ns
             ):
                 q.popleft()
                 self.stats.drop(side, "orphan")
@@ -115,26 +124,28 @@ class ApproximateTimePairer(PairMatcher):
         tol = self.tolerance_ns
         stats = self.stats
         bound = self.min_interval_ns
+        off = self.host_offset_ns  # right stamps are compared on the left's delivery time
         while left and right:
-            tl, tr = left[0].host_ts_ns, right[0].host_ts_ns
+            tl, tr = left[0].host_ts_ns, right[0].host_ts_ns - off
             if tl <= tr:
-                a, a_side, gap, tb = left, "left", tr - tl, tr
+                a, a_side, a_off, gap, tb = left, "left", 0, tr - tl, tr
             else:
-                a, a_side, gap, tb = right, "right", tl - tr, tl
+                a, a_side, a_off, gap, tb = right, "right", off, tl - tr, tl
             if gap > tol:
                 a.popleft()
                 stats.drop(a_side, "orphan")
                 continue
             if len(a) > 1:
-                if abs(a[1].host_ts_ns - tb) < gap:  # b fits a's successor better
+                if abs(a[1].host_ts_ns - a_off - tb) < gap:  # b fits a's successor better
                     a.popleft()
                     stats.drop(a_side, "orphan")
                     continue
             elif not final:
                 # the earliest a's successor can be stamped
-                soonest = horizon_ns
-                if bound is not None and (soonest is None or a[0].host_ts_ns + bound > soonest):
-                    soonest = a[0].host_ts_ns + bound
+                soonest = None if horizon_ns is None else horizon_ns - a_off
+                after = a[0].host_ts_ns - a_off + bound if bound is not None else None
+                if after is not None and (soonest is None or after > soonest):
+                    soonest = after
                 if soonest is None or soonest - tb < gap:
                     break  # a's successor may still fit b better: wait for it
             pair = StereoPair(stats.pairs, left.popleft(), right.popleft(), None)

@@ -573,3 +573,29 @@ def test_frame_counter_expire_releases_frames_of_a_silent_partner() -> None:
     m.expire(4 * P)
     assert m.offset is None and m.losses == 1  # the third gives the lock up
     assert_books_balance(m.stats, m.pending)
+
+
+def test_approximate_time_host_offset_for_cameras_delivered_apart() -> None:
+    """Right frames reach the host 25 ms after the left's (past half a period
+    at 30 fps): told so, every exposure pairs and the raw skew is recorded;
+    not told, host time pairs each right with the next left (the control)."""
+    rng = np.random.default_rng(12)
+    events: list[Event] = []
+    for k in range(300):
+        tl = k * P + int(rng.uniform(0, 1) * MS)
+        tr = tl + 25 * MS + int(rng.uniform(-1, 1) * MS)
+        events.append((tl, 0, "left", frame(k, tl, "left")))
+        events.append((tr, 1, "right", frame(k, tr, "right")))
+    told = ApproximateTimePairer(FPS, host_offset_ns=25 * MS)
+    pairs = feed(told, list(events))
+    assert mixed(pairs) == [] and len(pairs) == 300
+    assert 24 <= told.stats.as_dict()["skew_ms"]["p50"] <= 26
+    blind = feed(ApproximateTimePairer(FPS), events)
+    assert len(mixed(blind)) > 250
+    # the expire proof is taken on the same shifted clock
+    m = ApproximateTimePairer(FPS, host_offset_ns=25 * MS)
+    m.push("left", frame(0, 0, "l"))
+    m.push("right", frame(0, 27 * MS, "r"))  # 2 ms on the shifted clock
+    assert m.expire(4 * MS - 1) == []  # a left stamped before 4 ms could fit it better
+    (pair,) = m.expire(4 * MS)
+    assert pair.skew_ns == 27 * MS
