@@ -167,6 +167,9 @@ class DeviceStatus(BaseModel):
 
 
 class LastError(BaseModel):
+    """The newest error: an exception in a thread of the rig (``stage`` names
+    it), or a device failure (``stage`` ``device-<left|right|trigger>``)."""
+
     stage: str
     error: str
     type: str

@@ -24,7 +24,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from prometheus_client import CollectorRegistry, Histogram
@@ -39,6 +39,7 @@ from prometheus_client.registry import Collector
 from rigsync.depth.pipeline import Result
 from rigsync.drivers.base import now_ns
 from rigsync.drivers.version import version
+from rigsync.sync.errors import ThreadError
 from rigsync.sync.pairing import SKEW_BUCKETS_MS, StereoPair
 
 from .manager import ManagedRig, RigManager
@@ -274,6 +275,8 @@ class _RigTrack:
     since_monotonic: float
     samples: deque[tuple[float, dict[str, int]]]
     skews_s: deque[float]
+    device_errors: dict[str, int] = field(default_factory=dict)  # errors seen, per device
+    last_device_error: ThreadError | None = None
 
 
 class HealthTracker:
@@ -317,13 +320,40 @@ class HealthTracker:
                 log.exception("health sampling failed")
 
     def sample(self) -> None:
-        """Note each rig's state (and when it changed) and its counters."""
+        """Note each rig's state (and when it changed), its counters, and a
+        device error newer than the last one seen."""
         for name, rig in self.manager.rigs.items():
             self.state_of(name, rig)
             counts = rate_counts(rig)
-            if counts is not None:
-                with self._lock:
-                    self._tracks[name].samples.append((time.monotonic(), counts))
+            if counts is None:
+                continue
+            with self._lock:
+                self._tracks[name].samples.append((time.monotonic(), counts))
+            self._note_device_errors(name, rig)
+
+    def _note_device_errors(self, name: str, rig: ManagedRig) -> None:
+        if rig.runtime is None:
+            return
+        with self._lock:
+            track = self._tracks[name]
+            for key, h in rig.runtime.health.items():
+                errors, message = h.errors, h.last_error
+                if errors > track.device_errors.get(key, 0) and message is not None:
+                    track.last_device_error = ThreadError(
+                        f"device-{key}", message, "DeviceError", time.time(), time.monotonic()
+                    )
+                track.device_errors[key] = errors
+
+    def last_error(self, name: str, rig: ManagedRig) -> ThreadError | None:
+        """The newest error of the rig: an exception in one of its threads,
+        or a device failure (whose time is when it was first seen: by
+        sampling, or by this call)."""
+        self._note_device_errors(name, rig)
+        with self._lock:
+            device = self._tracks[name].last_device_error
+        thread = rig.runtime.errors.last if rig.runtime is not None else None
+        found = [e for e in (thread, device) if e is not None]
+        return max(found, key=lambda e: e.at_monotonic) if found else None
 
     def state_of(self, name: str, rig: ManagedRig) -> tuple[str, float, float]:
         """The rig's state, and the wall and monotonic time it entered it

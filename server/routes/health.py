@@ -67,7 +67,7 @@ def rig_health(rig: RigDep, m: MetricsDep) -> dict[str, object]:
             for key, h in runtime.health.items()
         }
         thread_errors = runtime.errors.counts
-        last = runtime.errors.last
+        last = tracker.last_error(rig.name, rig)
         last_error = last.as_dict() if last is not None else None
         clock = {
             side: (t.clock.offset_ns / 1e9 if t.clock.offset_ns is not None else None)

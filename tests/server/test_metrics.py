@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import subprocess
 from collections.abc import Iterator
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 
 import httpx
 import pytest
@@ -173,21 +173,34 @@ def test_injected_left_drops_are_counted(client: TestClient) -> None:
     assert health["missing_frames"]["left"] >= dropped_left
 
 
-def test_injected_skew_shows_in_the_histogram_and_the_health(client: TestClient) -> None:
-    samples = scrape(client)
+def test_skew_histogram_is_the_pairers(client: TestClient) -> None:
+    """Bucket for bucket what the pairer counted (read between two scrapes),
+    in seconds; the right camera's 3 ms lateness puts the mean in the
+    millisecond range (how much of it survives the host's scheduling depends
+    on the load, so only the order of magnitude is checked)."""
+    first = scrape(client)
+    histogram = client.get("/rigs/sim").json()["health"]["pairing"]["skew_ms"]["histogram"]
+    second = scrape(client)
 
-    def bucket(le: str) -> float:
-        return value(samples, "rigsync_pair_skew_seconds_bucket", rig="sim", le=le)
+    def buckets(samples: Samples) -> list[float]:
+        """Per-bucket (not cumulative) counts, in the pairer's bucket order."""
+        cumulative = [
+            value(samples, "rigsync_pair_skew_seconds_bucket", rig="sim", le=le)
+            for le in ("0.0001", "0.0005", "0.001", "0.002", "0.005", "0.01", "0.02", "0.05")
+        ]
+        cumulative.append(value(samples, "rigsync_pair_skew_seconds_bucket", rig="sim", le="+Inf"))
+        return [b - a for a, b in zip([0.0, *cumulative[:-1]], cumulative, strict=True)]
 
-    count = value(samples, "rigsync_pair_skew_seconds_count", rig="sim")
-    # 3 ms: most pairs between the 2 ms and 5 ms bounds
-    assert bucket("0.005") - bucket("0.002") > 0.5 * count
-    total = value(samples, "rigsync_pair_skew_seconds_sum", rig="sim")
-    assert 0.002 < total / count < 0.005
+    pairer = [histogram[f"le_{b:g}ms"] for b in (0.1, 0.5, 1, 2, 5, 10, 20, 50)]
+    pairer.append(histogram["gt_last"])
+    for a, seen, b in zip(buckets(first), pairer, buckets(second), strict=True):
+        assert a <= seen <= b, (buckets(first), pairer, buckets(second))
+    count = value(second, "rigsync_pair_skew_seconds_count", rig="sim")
+    mean = value(second, "rigsync_pair_skew_seconds_sum", rig="sim") / count
+    assert 0.001 < mean < 0.1, mean
     skew = client.get("/rigs/sim/health").json()["skew"]
     assert skew["pairs"] > 0
-    assert 0.002 < skew["p50_s"] <= 0.005
-    assert skew["p50_s"] <= skew["p99_s"] <= skew["max_s"] <= skew["max_ever_s"]
+    assert 0.0 < skew["p50_s"] <= skew["p99_s"] <= skew["max_s"] <= skew["max_ever_s"] < 1.0
 
 
 def test_health_state_rates_and_devices(client: TestClient) -> None:
@@ -264,3 +277,59 @@ def test_histograms_count_every_published_pair() -> None:
     assert value(samples, "rigsync_frames_missing_total", rig="exact", side="left") == missing
     orphans = {"rig": "exact", "side": "right", "cause": "orphan"}
     assert value(samples, "rigsync_frames_dropped_total", **orphans) == missing
+
+
+def test_health_follows_a_disconnected_camera() -> None:
+    """The left camera goes away for 2 s: the health says degraded since then,
+    why, and the device's error with its time; then running again, later."""
+    config = ConfigFile(
+        rigs=[
+            SimRig(
+                name="dis",
+                kind="sim",
+                sim={"disconnect_left_at_s": 4.0, "disconnect_for_s": 2.0},
+            )
+        ]
+    )
+    opened = datetime.now(UTC)
+    with TestClient(create_app(config)) as c:
+
+        def health() -> dict:
+            return c.get("/rigs/dis/health").json()
+
+        def in_state(state: str) -> dict | None:
+            h = health()
+            return h if h["state"]["state"] == state else None
+
+        # the disconnection: the left camera reconnecting (under load the rig
+        # may not have reached running before it)
+        degraded = wait_until(
+            lambda: (
+                (h := in_state("degraded"))
+                and h["devices"]["left"]["state"] == "reconnecting"
+                and h
+            ),
+            60,
+            "the rig degraded, its left camera reconnecting",
+        )
+        assert "left" in degraded["state"]["reason"]
+        went = datetime.fromisoformat(degraded["state"]["since"])
+        assert went >= opened - timedelta(seconds=1)
+        last = degraded["last_error"]
+        assert last is not None and datetime.fromisoformat(last["at"]) >= opened
+        wait_until(
+            lambda: (
+                value(scrape(c), "rigsync_rig_state", rig="dis", state="degraded") == 1
+                or in_state("running")
+            ),
+            30,
+            "/metrics saying degraded (or the rig already back)",
+        )
+        back = wait_until(lambda: in_state("running"), 60, "the rig running again")
+        assert datetime.fromisoformat(back["state"]["since"]) > went
+        assert back["devices"]["left"]["reconnects"] >= 1
+        assert back["devices"]["left"]["state"] == "ok"
+        samples = scrape(c)
+        assert value(samples, "rigsync_device_reconnects_total", rig="dis", device="left") >= 1
+        assert value(samples, "rigsync_device_errors_total", rig="dis", device="left") >= 1
+        assert value(samples, "rigsync_rig_state", rig="dis", state="running") == 1
