@@ -42,10 +42,6 @@ def create_app(config: ConfigFile | None = None) -> FastAPI:
     )
     app.state.manager = manager
     app.state.metrics = metrics
-    for router in (routes.service, routes.rigs, routes.data):
+    for router in (routes.service, routes.rigs, routes.health, routes.data, routes.metrics):
         app.include_router(router)
-    # /rigs/{rig}/health and /metrics: out of the OpenAPI schema only until the
-    # end-to-end test's list of documented routes names them
-    for router in (routes.health, routes.metrics):
-        app.include_router(router, include_in_schema=False)
     return app

@@ -13,6 +13,7 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+from prometheus_client import CONTENT_TYPE_LATEST
 from rigsync.calibration.autorect import match_features
 from rigsync.drivers.sim import code
 
@@ -225,10 +226,13 @@ def test_openapi_documents_every_route(service: httpx.Client) -> None:
         "/": "Index",
         "/health": "Health",
         "/rigs/{rig}": "RigDetail",
+        "/rigs/{rig}/health": "RigHealth",
         "/rigs/{rig}/scans/latest": "Scans",
         "/rigs/{rig}/obstacles/latest": "ObstaclesLatest",
     }
-    assert set(paths) == images | set(models) | {"/rigs"}
+    assert set(paths) == images | set(models) | {"/rigs", "/metrics"}
+    metrics = paths["/metrics"]["get"]["responses"]["200"]["content"]
+    assert set(metrics) == {CONTENT_TYPE_LATEST}
     for path, model in models.items():
         schema = paths[path]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
         assert schema == {"$ref": f"#/components/schemas/{model}"}, path
