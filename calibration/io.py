@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 import numpy as np
 import yaml
+from rigsync.drivers.families import CalibrationSource
 from rigsync.drivers.version import version
 
 from . import formats
@@ -346,3 +347,16 @@ def save_as(
     if fmt == "ros":
         return list(formats.write_ros_pair(calib, *ros_paths(out)))
     raise ValueError(f"fmt must be 'rigsync', 'opencv' or 'ros', got {fmt!r}")
+
+
+def load_source(source: CalibrationSource) -> StereoCalibration:
+    """The calibration a device family says its rig uses: a file, or the exact
+    geometry of a simulated rig. (A device's factory calibration is read by
+    its own format, once a family offers one.)"""
+    if source.kind == "file":
+        assert source.path is not None
+        return load_any(source.path, image_size=source.image_size)
+    if source.kind == "geometry":
+        assert source.geometry is not None
+        return StereoCalibration.of_geometry(source.geometry, source=source.description)
+    raise ValueError(f"{source.description}: reading a factory calibration is not supported yet")

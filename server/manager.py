@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from rigsync.calibration.autorect import RowAlignment, correct_rotation, row_alignment
-from rigsync.calibration.io import load_any
+from rigsync.calibration.io import load_source
 from rigsync.calibration.model import StereoCalibration
 from rigsync.calibration.range_curve import load_range_curve
 from rigsync.depth.adaptive import AdaptiveRange
@@ -32,13 +32,13 @@ from rigsync.depth.obstacles import (
     obstacles_from_depth,
 )
 from rigsync.depth.pipeline import Pipeline, Result
-from rigsync.drivers.base import Camera, DeviceError, Trigger, now_ns
-from rigsync.drivers.registry import open_camera, open_trigger
-from rigsync.drivers.sim import SimCamera, SimWorld
+from rigsync.drivers.base import DeviceError, now_ns
+from rigsync.drivers.families import RigParts, build_rig
+from rigsync.sync.gain import MirrorSettings
 from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigRuntime
 
-from .config import ConfigFile, SimRig, _RigBase
+from .config import ConfigFile, _RigBase
 
 log = logging.getLogger(__name__)
 
@@ -64,42 +64,6 @@ class Latest:
     def right_raw(self) -> np.ndarray:
         assert self.result.raw is not None
         return self.result.raw[1]
-
-
-@dataclass
-class Devices:
-    left: Camera
-    right: Camera
-    trigger: Trigger
-    calibration: StereoCalibration
-    nominal_latency_ms: dict[str, float]
-
-
-def build_devices(rig: _RigBase) -> Devices:
-    """Camera, trigger and calibration objects for a rig config (not yet opened)."""
-    if isinstance(rig, SimRig):
-        cams = rig.cameras
-        world = SimWorld.create(rig.name, rig.sim, cams.width, cams.height)
-        common = dict(channel=rig.name, fps=cams.fps, exposure_ms=cams.exposure_ms, gain=cams.gain)
-        left = open_camera(
-            "sim", f"{rig.name}.left", side="left", auto_gain=cams.auto_gain, **common
-        )
-        right = open_camera("sim", f"{rig.name}.right", side="right", auto_gain=False, **common)
-        assert rig.trigger is not None
-        trigger = open_trigger(
-            f"sim://{rig.name}", rate_hz=rig.trigger.rate_hz, width_us=rig.trigger.width_us
-        )
-        if rig.calibration is not None:
-            calibration = load_any(rig.calibration, image_size=(cams.width, cams.height))
-        else:
-            calibration = StereoCalibration.of_geometry(
-                world.geometry, source="exact (simulated rig)"
-            )
-        latency = cams.exposure_ms + SimCamera.READOUT_MS + SimCamera.TRANSFER_MS
-        return Devices(left, right, trigger, calibration, {"left": latency, "right": latency})
-    raise DeviceError(
-        rig.name, f"rig kind {rig.kind!r}: its drivers are not part of this build yet"
-    )
 
 
 @dataclass(frozen=True)
@@ -170,6 +134,7 @@ class ManagedRig:
         self.stuck_threads: list[str] = []
         self._closers: list[Callable[[], None]] = []
         self._next_check_s = 2.0
+        self._parts: RigParts | None = None
         # called with (rig, pair, result) on the publishing thread for every
         # published pair (the metrics' histograms); must be quick
         self.on_publish: list[Callable[[ManagedRig, StereoPair, Result], None]] = []
@@ -177,21 +142,25 @@ class ManagedRig:
     # -- lifecycle ------------------------------------------------------------------
     def start(self) -> None:
         try:
-            devices = build_devices(self.config)
+            parts = build_rig(self.config)  # the rig kind's family: nothing opened yet
         except (DeviceError, ValueError) as exc:
             self.error = str(exc)
             log.error("rig %s: cannot start: %s", self.name, exc)
             return
-        cams = self.config.cameras
-        curve = None
-        if self.config.range_curve is not None:
-            try:
+        try:
+            if parts.pairing != "trigger" or parts.trigger is None:
+                raise ValueError(f"{parts.pairing} pairing is not part of the rig runtime yet")
+            self.calibration = load_source(parts.calibration)
+            curve = None
+            if self.config.range_curve is not None:
                 curve = load_range_curve(self.config.range_curve)
-            except ValueError as exc:
-                self.error = str(exc)
-                log.error("rig %s: cannot start: %s", self.name, exc)
-                return
-        self.calibration = devices.calibration
+        except ValueError as exc:
+            parts.release()
+            self.error = str(exc)
+            log.error("rig %s: cannot start: %s", self.name, exc)
+            return
+        self._parts = parts
+        cams = self.config.cameras
 
         m = self.config.matcher
         # one adaptive range for all workers, so they agree on what to search
@@ -218,16 +187,22 @@ class ManagedRig:
 
         self._make_pipeline = make_pipeline
         self.pipeline = make_pipeline()
+        assert parts.left is not None and parts.right is not None
         self.runtime = RigRuntime(
             self.name,
-            devices.left,
-            devices.right,
-            devices.trigger,
+            parts.left,
+            parts.right,
+            parts.trigger,
             self._compute,
             self._publish,
             workers=self.workers,
             gain_mirroring=getattr(cams, "gain_mirroring", False),
-            nominal_latency_ms=devices.nominal_latency_ms,
+            nominal_latency_ms=parts.nominal_latency_ms,
+            mirror=MirrorSettings(
+                step=getattr(cams, "mirror_gain_step", 0.5),
+                min_interval_s=getattr(cams, "mirror_interval_ms", 20.0) / 1e3,
+                exposure=getattr(cams, "mirror_exposure", False),
+            ),
         )
         self.runtime.start()
         self._stop.clear()
@@ -255,8 +230,9 @@ class ManagedRig:
         for close in self._closers:
             close()
         self._closers.clear()
-        if isinstance(self.config, SimRig):
-            SimWorld.remove(self.name)
+        if self._parts is not None:
+            self._parts.release()
+            self._parts = None
         return stuck
 
     # -- the manager's own threads ----------------------------------------------------

@@ -147,3 +147,22 @@ def test_atomic_write_gives_the_mode_a_plain_open_would(tmp_path: Path, umask: i
         assert stat.S_IMODE(ours.stat().st_mode) == 0o640
     finally:
         os.umask(old)
+
+
+def test_a_family_calibration_source_is_loaded_or_refused(tmp_path) -> None:
+    from rigsync.calibration.io import load_source, save_calibration
+    from rigsync.calibration.model import StereoCalibration
+    from rigsync.drivers.families import CalibrationSource
+    from rigsync.drivers.sim import SimConfig, stereo_geometry
+
+    geometry = stereo_geometry(SimConfig(), 752, 480)
+    exact = load_source(CalibrationSource.exact(geometry, (752, 480), "exact (sim)"))
+    truth = StereoCalibration.of_geometry(geometry)
+    np.testing.assert_array_equal(exact.K1, truth.K1)
+    np.testing.assert_array_equal(exact.T, truth.T)
+    assert exact.meta["source"] == "exact (sim)"
+    save_calibration(tmp_path / "c.yaml", truth)
+    from_file = load_source(CalibrationSource.file(tmp_path / "c.yaml", (752, 480)))
+    np.testing.assert_allclose(from_file.R, truth.R, rtol=1e-12, atol=1e-15)
+    with pytest.raises(ValueError, match="factory calibration is not supported yet"):
+        load_source(CalibrationSource.factory((752, 480), serial="12345"))
