@@ -112,7 +112,9 @@ class RigParts:
     common trigger signal without pulse reports), ``free_run`` (nearest host
     stamps) or ``side_by_side`` (one frame, two views). ``nominal_latency_ms``
     holds, per source (``left``/``right`` or ``stereo``), the time from
-    exposure to the frame reaching the host. ``cleanup`` undoes what
+    exposure to the frame reaching the host. ``pairing_params`` are the
+    strategy's parameters (``fps`` for ``frame_counter`` and ``free_run``,
+    see :func:`rigsync.sync.strategies.make_pairer`). ``cleanup`` undoes what
     building did beyond the devices (a sim world); call :meth:`release`.
     """
 
@@ -126,6 +128,7 @@ class RigParts:
     stereo: Camera | None = None
     trigger: Trigger | None = None
     cleanup: Callable[[], None] | None = None
+    pairing_params: dict[str, Any] = field(default_factory=dict)
     _released: bool = field(default=False, init=False, repr=False)
 
     def __post_init__(self) -> None:

@@ -22,6 +22,15 @@ keep failing (``PROCESS_FAIL_PAIRS`` in a row, or two or more for
 :attr:`RigRuntime.reason`, until a pair succeeds again. ``stop()`` returns
 (and logs) every thread that did not end in time, its own and its devices'.
 
+Pairing: the rig's ``pairing`` kind picks a :class:`PairMatcher` strategy
+(:func:`make_pairer`): ``trigger`` assigns frames to the trigger's reported
+pulses; ``frame_counter`` pairs by the cameras' own frame numbers (a trigger,
+if the rig has one, is still run since it fires the cameras, but its pulses
+are only counted); ``free_run`` pairs nearest host stamps and needs no
+trigger; ``side_by_side`` has one ``stereo`` camera whose frames hold both
+views, pushed as side ``"both"``. While no frame arrives the pairing thread
+lets the strategy ``expire`` what waiting can no longer change.
+
 Counters: ``RuntimeCounters`` is a :class:`CounterGroup` (one lock; capture
 threads of both sides and all workers write it). The pairer's stats are
 written by the pairing thread only and read under their lock. Each
@@ -39,7 +48,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
-from typing import Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 from rigsync.drivers.base import (
     Camera,
@@ -53,8 +62,12 @@ from rigsync.drivers.base import (
 
 from .errors import ThreadErrors
 from .gain import GainMirror, MirrorSettings
-from .pairing import Pairer, StereoPair
-from .triggers import TriggerBook
+from .pairing import PairMatcher, StereoPair
+from .strategies import BOTH, Kind, make_pairer
+from .triggers import CameraTiming, TriggerBook
+
+if TYPE_CHECKING:
+    from rigsync.drivers.families import RigParts
 
 log = logging.getLogger(__name__)
 
@@ -130,12 +143,16 @@ class RigRuntime(Generic[R]):
     def __init__(
         self,
         name: str,
-        left: Camera,
-        right: Camera,
-        trigger: Trigger,
+        left: Camera | None,
+        right: Camera | None,
+        trigger: Trigger | None,
         compute: Callable[[StereoPair], R],
         publish: Callable[[StereoPair, R], None],
         *,
+        stereo: Camera | None = None,
+        pairing: Kind = "trigger",
+        pairing_params: dict[str, Any] | None = None,
+        expire_slack_ms: float = 100.0,
         workers: int = 1,
         gain_mirroring: bool = True,
         read_timeout_s: float = 1.0,
@@ -146,8 +163,12 @@ class RigRuntime(Generic[R]):
         mirror: MirrorSettings | None = None,
     ) -> None:
         self.name = name
-        self.cameras = {"left": left, "right": right}
+        self.cameras: dict[str, Camera] = _sources(name, left, right, stereo, pairing)
+        if pairing == "trigger" and trigger is None:
+            raise ValueError(f"rig {name!r}: trigger pairing needs a trigger, got none")
+        self.pairing = pairing
         self.trigger = trigger
+        self.expire_slack_ns = int(expire_slack_ms * 1e6)
         self.compute = compute
         self.publish = publish
         self.workers = workers
@@ -156,15 +177,22 @@ class RigRuntime(Generic[R]):
         self.retry_s = retry_s
         self.queue_size = queue_size
         self.join_timeout_s = join_timeout_s
-        self.book = TriggerBook(trigger.rate_hz)
-        self.pairer = Pairer()
+        # pulses are counted (health, metrics) whatever the pairing; only trigger pairing uses them
+        self.book = TriggerBook(trigger.rate_hz if trigger is not None else 20.0)
         nominal = nominal_latency_ms or {}
-        self.timing = {
-            side: self.book.timing(int(nominal[side] * 1e6) if side in nominal else None)
-            for side in self.cameras
-        }
+        params = dict(pairing_params or {})
+        if pairing == "trigger":
+            params.setdefault("book", self.book)
+            params.setdefault(
+                "nominal_latency_ns",
+                {s: int(nominal[s] * 1e6) if s in nominal else None for s in self.cameras},
+            )
+        self.pairer: PairMatcher = make_pairer(pairing, **params)
+        # per camera, how its frames are assigned to pulses (trigger pairing only)
+        self.timing: dict[str, CameraTiming] = getattr(self.pairer, "timing", {})
         self.health = {side: DeviceHealth(cam.name) for side, cam in self.cameras.items()}
-        self.health["trigger"] = DeviceHealth(trigger.name)
+        if trigger is not None:
+            self.health["trigger"] = DeviceHealth(trigger.name)
         self.counters = RuntimeCounters()
         self.errors = ThreadErrors(name)
         self.started_at: float | None = None
@@ -178,7 +206,42 @@ class RigRuntime(Generic[R]):
         self._failing_since: float | None = None
         self._failing_error: str | None = None
         self._gain_retry_at = 0.0
-        self.mirror = GainMirror(right, mirror) if gain_mirroring else None
+        right_cam = self.cameras.get("right")
+        self.mirror = (
+            GainMirror(right_cam, mirror) if gain_mirroring and right_cam is not None else None
+        )
+
+    @classmethod
+    def from_parts(
+        cls,
+        parts: RigParts,
+        compute: Callable[[StereoPair], R],
+        publish: Callable[[StereoPair, R], None],
+        **kwargs: Any,
+    ) -> RigRuntime[R]:
+        """The runtime of what a device family built: its sources, trigger
+        (or none), pairing kind and parameters and nominal latencies.
+        ``kwargs`` go to the constructor (``name`` overrides the parts')."""
+        name = kwargs.pop("name", parts.name)
+        return cls(
+            name,
+            parts.left,
+            parts.right,
+            parts.trigger,
+            compute,
+            publish,
+            stereo=parts.stereo,
+            pairing=parts.pairing,
+            pairing_params=dict(parts.pairing_params),
+            nominal_latency_ms=parts.nominal_latency_ms,
+            **kwargs,
+        )
+
+    @property
+    def devices(self) -> list[Camera | Trigger]:
+        """Every device of the rig: the trigger (if any), then the cameras."""
+        trigger: list[Camera | Trigger] = [self.trigger] if self.trigger is not None else []
+        return [*trigger, *self.cameras.values()]
 
     # -- lifecycle ---------------------------------------------------------------
     def start(self) -> None:
@@ -201,15 +264,21 @@ class RigRuntime(Generic[R]):
                 for i in range(self.workers)
             ),
             (f"{self.name}-pair", "pair", self._pair_step),
-            (f"{self.name}-cap-left", "capture-left", lambda r: self._capture_step(r, "left")),
-            (f"{self.name}-cap-right", "capture-right", lambda r: self._capture_step(r, "right")),
+            *(
+                (f"{self.name}-cap-{key}", f"capture-{key}", self._capture_for(key))
+                for key in self.cameras
+            ),
         ]
         for thread_name, stage, step in targets:
             self._spawn(run, thread_name, stage, step)
-        # the trigger starts once the cameras listen, so no first pulse is wasted
-        self._wait_cameras_open(timeout=5.0)
-        self._spawn(run, f"{self.name}-trigger", "trigger", self._trigger_step)
+        if self.trigger is not None:
+            # the trigger starts once the cameras listen, so no first pulse is wasted
+            self._wait_cameras_open(timeout=5.0)
+            self._spawn(run, f"{self.name}-trigger", "trigger", self._trigger_step)
         log.info("rig %s: started", self.name)
+
+    def _capture_for(self, key: str) -> Callable[[_Run], None]:
+        return lambda r: self._capture_step(r, key)
 
     def _spawn(self, run: _Run, thread_name: str, stage: str, step: Callable[[_Run], None]) -> None:
         t = threading.Thread(
@@ -235,7 +304,7 @@ class RigRuntime(Generic[R]):
         for t in alive:
             log.warning("rig %s: thread %s did not end within %.1fs", self.name, t.name, timeout)
         self._stuck += alive
-        for dev in (self.trigger, *self.cameras.values()):
+        for dev in self.devices:
             try:
                 dev.close()
             except Exception as exc:  # one device's close must not keep the others open
@@ -255,7 +324,7 @@ class RigRuntime(Generic[R]):
         stopped and are still alive: the runtime's, then the devices'."""
         self._stuck = [t for t in self._stuck if t.is_alive()]
         names = [t.name for t in self._stuck]
-        for dev in (self.trigger, *self.cameras.values()):
+        for dev in self.devices:
             dev_stuck = getattr(dev, "stuck_threads", None)
             if isinstance(dev_stuck, list):
                 names += [n for n in dev_stuck if isinstance(n, str)]
@@ -375,6 +444,8 @@ class RigRuntime(Generic[R]):
         health = self.health[key]
         if health.state == "ok":
             return True
+        if run.stop.is_set():  # stopping: a device closed by stop() must not be reopened
+            return False
         try:
             device.open()
             device.start()
@@ -384,9 +455,8 @@ class RigRuntime(Generic[R]):
         if health.state == "reconnecting":
             health.reconnects += 1
             log.info("rig %s: %s back", self.name, device.name)
-            if key in self.timing:  # a reopened camera restarts its clock
-                old = self.timing[key].latency.latency_ns
-                self.timing[key] = self.book.timing(None if old is None else int(old))
+            if key in ("left", "right"):  # a reopened camera restarts its clock and counter
+                self.pairer.reopened(key)
         health.state = "ok"
         return True
 
@@ -427,10 +497,11 @@ class RigRuntime(Generic[R]):
         except Exception as exc:
             self._failed(run, side, camera, exc)
             return
-        if put_dropping_oldest(run.frames, (side, frame)):
+        if put_dropping_oldest(run.frames, (BOTH if side == "stereo" else side, frame)):
             self.counters.add("queue_drops")
 
     def _trigger_step(self, run: _Run) -> None:
+        assert self.trigger is not None
         if not self._ensure(run, "trigger", self.trigger):
             return
         try:
@@ -446,18 +517,16 @@ class RigRuntime(Generic[R]):
     # -- pairing and processing ------------------------------------------------------
     def _pair_step(self, run: _Run) -> None:
         try:
-            side, frame = run.frames.get(timeout=0.2)
+            side, frame = run.frames.get(timeout=0.05)
         except queue.Empty:
-            return
-        assignment = self.book.assign(frame, self.timing[side])
-        if assignment is None:
-            self.pairer.unassigned(side)
-            return
-        pair = self.pairer.add(
-            side, frame, assignment.seq, assignment.pulse, assignment.residual_ns
-        )
-        if pair is None:
-            return
+            # nothing is arriving: release what no frame still on its way could change
+            pairs = self.pairer.expire(time.monotonic_ns() - self.expire_slack_ns)
+        else:
+            pairs = self.pairer.push(side, frame)
+        for pair in pairs:
+            self._emit(run, pair)
+
+    def _emit(self, run: _Run, pair: StereoPair) -> None:
         self.last_pair_at = time.monotonic()
         self._mirror_gain(pair)
         if put_dropping_oldest(run.pairs, pair):
@@ -532,3 +601,26 @@ class RigRuntime(Generic[R]):
             self._failing_since = time.monotonic()
         self._failing_pairs += 1
         self._failing_error = error
+
+
+def _sources(
+    name: str,
+    left: Camera | None,
+    right: Camera | None,
+    stereo: Camera | None,
+    pairing: str,
+) -> dict[str, Camera]:
+    """The frame sources by role: ``left`` and ``right``, or one ``stereo``."""
+    if stereo is not None:
+        if left is not None or right is not None:
+            raise ValueError(f"rig {name!r}: either left and right cameras or one stereo source")
+        if pairing != "side_by_side":
+            raise ValueError(
+                f"rig {name!r}: pairing {pairing!r} with one stereo source, expected side_by_side"
+            )
+        return {"stereo": stereo}
+    if left is None or right is None:
+        raise ValueError(f"rig {name!r}: {pairing} pairing needs left and right cameras")
+    if pairing == "side_by_side":
+        raise ValueError(f"rig {name!r}: side_by_side pairing needs one stereo source")
+    return {"left": left, "right": right}

@@ -1,7 +1,7 @@
 """Simulated stereo rig: a ray-cast scene with known depth, cameras and a trigger."""
 
 from .config import BoxConfig, MovingBoxConfig, SimConfig
-from .devices import SimCamera, SimTrigger, SimWorld
+from .devices import SimCamera, SimStereoCamera, SimTrigger, SimWorld
 from .scene import EquirectCamera, PinholeCamera, Scene, SceneView, StereoGeometry, stereo_geometry
 
 __all__ = [
@@ -13,6 +13,7 @@ __all__ = [
     "SceneView",
     "SimCamera",
     "SimConfig",
+    "SimStereoCamera",
     "SimTrigger",
     "SimWorld",
     "StereoGeometry",

@@ -97,6 +97,13 @@ class SimConfig(BaseModel):
     ground_height_m: Annotated[float, Field(gt=0.0)] = 0.8
     moving_boxes: list[MovingBoxConfig] = Field(default_factory=list)
     board: BoardTargetConfig | None = None
+    # how the cameras are synchronised (and so how the rig pairs them):
+    #   trigger        the sim trigger fires both cameras and reports its pulses
+    #   frame_counter  the trigger fires both cameras, no pulses reach the pairing;
+    #                  each camera numbers its frames from its own start value
+    #   free_run       no trigger: each camera exposes on its own timer at the fps
+    #   side_by_side   one device renders both views of each trigger into one frame
+    sync: Literal["trigger", "frame_counter", "free_run", "side_by_side"] = "trigger"
     # fault injection
     drop_left: Probability = 0.0
     drop_right: Probability = 0.0

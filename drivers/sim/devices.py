@@ -9,6 +9,12 @@ exposure plus read-out, stamped with the host clock, the camera's own clock
 and frame counter, and *no* trigger sequence number. Which trigger exposed an
 image is written only into the image itself (:mod:`drivers.sim.code`).
 
+Without a trigger (``sim.sync: free_run``) each camera runs on its own timer
+at its ``fps``, the ticks of both cameras counted from one epoch of the world,
+so that tick ``k`` of either camera is "exposure ``k``" and is burnt into the
+image like a trigger number. A :class:`SimStereoCamera` is one device that
+renders both views of each pulse into one side-by-side frame (a ZED).
+
 Everything a test might want to reproduce is a function of ``sim.seed`` and
 the trigger sequence number: texture, sensor noise, dropped triggers and
 skew jitter. Wall-clock timing is the only thing that is not.
@@ -96,7 +102,8 @@ class SimWorld:
         self._views_lock = threading.Lock()
         self._listeners: list[SimCamera] = []
         self._lock = threading.Lock()
-        self.scene_t = 0.0  # scene time of the latest trigger pulse
+        self.scene_t = 0.0  # scene time of the latest trigger pulse (or free-run tick)
+        self._epoch_ns: int | None = None  # tick 0 of free-running cameras
         self.board: Board | None = None
         self.board_poses: list[tuple[np.ndarray, np.ndarray]] = []
         self._board_cache: dict[str, tuple[int, np.ndarray, np.ndarray]] = {}
@@ -194,6 +201,14 @@ class SimWorld:
         for camera in listeners:
             camera.on_trigger(job)
 
+    def free_run_epoch(self) -> int:
+        """When tick 0 of every free-running camera on this channel is (host
+        clock): set by the first camera that starts, shared by the others."""
+        with self._lock:
+            if self._epoch_ns is None:
+                self._epoch_ns = now_ns() + 50_000_000
+            return self._epoch_ns
+
     def disconnected(self, side: str, scene_t: float) -> bool:
         at = self.config.disconnect_left_at_s
         return (
@@ -212,7 +227,8 @@ class SimWorld:
 
 
 class SimCamera(CameraBase):
-    """A hardware-triggered mono camera on a sim channel (uEye-like units)."""
+    """A hardware-triggered mono camera on a sim channel (uEye-like units);
+    with ``free_run`` it exposes on its own timer at ``fps`` instead."""
 
     driver = "sim"
     READOUT_MS = 18.0  # 752x480 at 20 MHz pixel clock
@@ -229,10 +245,14 @@ class SimCamera(CameraBase):
         exposure_ms: float = 0.2,
         gain: float = 0.0,
         auto_gain: bool = False,
+        free_run: bool = False,
         join_timeout_s: float = 2.0,
     ) -> None:
         super().__init__(name)
         self.join_timeout_s = join_timeout_s
+        self.free_run = free_run
+        if free_run and not fps > 0:
+            raise DeviceConfigError(name, f"fps must be positive for a free-running camera: {fps}")
         if side not in SIDES:
             raise DeviceConfigError(name, f"side must be one of {SIDES}, got {side!r}")
         self.channel = channel
@@ -248,6 +268,8 @@ class SimCamera(CameraBase):
         self._jobs: queue.Queue[_Job | None] = queue.Queue(maxsize=4)
         self._out: queue.Queue[Frame] = queue.Queue(maxsize=self.QUEUE)
         self._worker: threading.Thread | None = None
+        self._timer: threading.Thread | None = None
+        self._timer_stop = threading.Event()
         self._counts_lock = threading.Lock()
         self._frame_no = 0
         self._stale_pending = False
@@ -272,6 +294,9 @@ class SimCamera(CameraBase):
         world.view(self.side)  # render the static scene now, not on the first trigger
         rng = world.rng(self._side_id, 0xC10C)
         self._clock_offset_ns = int(rng.integers(1, 10**12))
+        if world.config.sync == "frame_counter":
+            # a real camera numbers frames from its own start, again after each open
+            self._frame_no = int(world.rng(self._side_id, 0xF7A3E).integers(0, 50_000))
         self._lost = False
 
     def _close(self) -> None:
@@ -286,11 +311,25 @@ class SimCamera(CameraBase):
             target=self._run, args=(self._jobs,), name=f"{self.name}-sensor", daemon=True
         )
         self._worker.start()
-        self._world.add_listener(self)
+        if self.free_run:
+            self._timer_stop = threading.Event()  # this timer's own, as the jobs queue
+            self._timer = threading.Thread(
+                target=self._tick,
+                args=(self._timer_stop, self._world),
+                name=f"{self.name}-timer",
+                daemon=True,
+            )
+            self._timer.start()
+        else:
+            self._world.add_listener(self)
 
     def _stop(self) -> None:
         if self._world is not None:
             self._world.remove_listener(self)
+        timer, self._timer = self._timer, None
+        if timer is not None:
+            self._timer_stop.set()
+            self._join(timer, self.join_timeout_s)
         worker, self._worker = self._worker, None
         if worker is not None:
             self._put_job(None)
@@ -371,6 +410,28 @@ class SimCamera(CameraBase):
             return
         self._put_job(job)
 
+    def _tick(self, stop: threading.Event, world: SimWorld) -> None:
+        """The free-running camera's own timer: tick ``k`` at the world's
+        epoch plus ``k`` periods, offered like a trigger pulse (so drops,
+        skew and disconnects apply as they do to a triggered camera)."""
+        period_ns = int(1e9 / self.fps)
+        epoch = world.free_run_epoch()
+        k = max(0, -(-(now_ns() - epoch) // period_ns))  # the next tick from now
+        while not stop.is_set():
+            due = epoch + k * period_ns
+            delay = (due - now_ns()) / 1e9
+            if delay > 0 and stop.wait(delay):
+                return
+            if stop.is_set():
+                return
+            scene_t = k / self.fps
+            world.scene_t = max(world.scene_t, scene_t)
+            self.on_trigger(_Job(k, due, scene_t))
+            k += 1
+            late = now_ns() - (epoch + k * period_ns)
+            if late > period_ns:  # fell far behind: skip, do not burst
+                k += int(late // period_ns)
+
     def _put_job(self, job: _Job | None) -> None:
         if put_dropping_oldest(self._jobs, job):
             self._count_overrun()
@@ -425,16 +486,22 @@ class SimCamera(CameraBase):
         self._deliver(image, start_ns, ready_ns, gain)
 
     def _image(self, world: SimWorld, seq: int, scene_t: float, gain: float) -> np.ndarray:
-        radiance = world.radiance(self.side, scene_t)
+        return self._view_image(world, self.side, self._side_id, seq, scene_t, gain)
+
+    def _view_image(
+        self, world: SimWorld, side: str, side_id: int, seq: int, scene_t: float, gain: float
+    ) -> np.ndarray:
+        """One view as ``side``'s sensor records it, the trigger code burnt in."""
+        radiance = world.radiance(side, scene_t)
         scale = 200.0 * gain_factor(gain) / gain_factor(self._base_gain)
         scale *= (
             world.illumination(scene_t, self._base_gain) * self._exposure_ms / self._exposure_ref_ms
         )
-        signal = radiance * np.float32(0.0 if world.covered(self.side, scene_t) else scale)
+        signal = radiance * np.float32(0.0 if world.covered(side, scene_t) else scale)
         if world.config.noise_std > 0.0:
             # OpenCV's generator is per thread and 4x faster than numpy's here;
             # seeding it per (seed, camera, trigger) keeps every image reproducible
-            cv2.setRNGSeed(hash((world.config.seed, self._side_id, seq & 0xFFFFFFFF)) & 0x7FFFFFFF)
+            cv2.setRNGSeed(hash((world.config.seed, side_id, seq & 0xFFFFFFFF)) & 0x7FFFFFFF)
             noise = np.empty_like(signal)
             cv2.randn(noise, 0.0, world.config.noise_std)
             signal += noise
@@ -463,6 +530,40 @@ class SimCamera(CameraBase):
             return  # stopped while exposing: the frame belongs to no stream
         if put_dropping_oldest(self._out, frame):
             self._count_overrun()
+
+
+class SimStereoCamera(SimCamera):
+    """One simulated device with two sensors whose frame holds both views
+    side by side (left, then right), as a ZED delivers them: both views are
+    rendered from the same exposure, each with the trigger code in its own
+    top-left corner. It is the ``left`` unit for the faults (drops,
+    disconnects, a stale first frame): one device, so both views go together.
+    """
+
+    def __init__(self, name: str, *, channel: str, **settings: object) -> None:
+        super().__init__(name, channel=channel, side="left", **settings)  # type: ignore[arg-type]
+
+    def _image(self, world: SimWorld, seq: int, scene_t: float, gain: float) -> np.ndarray:
+        views = [self._view_image(world, s, i, seq, scene_t, gain) for i, s in enumerate(SIDES)]
+        return np.hstack(views)
+
+    def _open(self) -> None:
+        super()._open()
+        assert self._world is not None
+        self._world.view("right")  # both views' static scene now, not on the first trigger
+
+    def info(self) -> CameraInfo:
+        base = super().info()
+        return CameraInfo(
+            name=base.name,
+            driver=base.driver,
+            model="simulated side-by-side stereo camera",
+            serial="SIM-STEREO",
+            width=2 * base.width,
+            height=base.height,
+            fps=base.fps,
+            extra={**base.extra, "side": "both"},
+        )
 
 
 class SimTrigger(TriggerBase):

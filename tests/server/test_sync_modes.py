@@ -1,0 +1,179 @@
+"""Every ``sim.sync`` mode end to end: the sim family builds the rig, the rig
+runtime pairs it with the mode's strategy, and the exposure number the sim
+burns into every image (which no pairing reads) says whether a pair is true."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+from rigsync.drivers.base import Camera, Frame
+from rigsync.drivers.families import RigParts, build_rig
+from rigsync.drivers.sim import code
+from rigsync.server.config import SimRig
+from rigsync.sync.pairing import StereoPair
+from rigsync.sync.runtime import RigRuntime
+
+from tests.waiting import wait_until
+
+MODES = ("trigger", "frame_counter", "free_run", "side_by_side")
+WRAP = 2**32
+
+
+class Recording:
+    """A camera wrapper that keeps every frame the runtime read."""
+
+    def __init__(self, camera: Camera) -> None:
+        self._camera = camera
+        self.frames: list[Frame] = []
+
+    def read(self, timeout: float) -> Frame:
+        f = self._camera.read(timeout)
+        self.frames.append(f)
+        return f
+
+    @property
+    def seen(self) -> list[int]:
+        return [code.decode(f.image) for f in self.frames]
+
+    def __getattr__(self, name: str):  # everything else goes to the camera
+        return getattr(self._camera, name)
+
+
+@dataclass
+class Run:
+    rt: RigRuntime
+    parts: RigParts
+    sources: dict[str, Recording]
+    pairs: list[StereoPair] = field(default_factory=list)
+
+
+@contextmanager
+def sim_rig(name: str, sync: str, **sim: object) -> Iterator[Run]:
+    rig = SimRig.model_validate(
+        {
+            "kind": "sim",
+            "name": name.replace("_", "-"),
+            "cameras": {"width": 256, "height": 192, "fps": 20.0},
+            "trigger": {"port": "sim://", "rate_hz": 20.0},
+            "sim": {"sync": sync, "noise_std": 0.0, "supersample": 1, **sim},
+        }
+    )
+    parts = build_rig(rig)
+    assert parts.pairing == sync
+    sources = {k: Recording(cam) for k, cam in parts.sources.items()}
+    for key, rec in sources.items():
+        setattr(parts, key, rec)
+    pairs: list[StereoPair] = []
+    lock = threading.Lock()
+
+    def publish(pair: StereoPair, _result: object) -> None:
+        with lock:
+            pairs.append(pair)
+
+    rt = RigRuntime.from_parts(parts, lambda pair: pair, publish, gain_mirroring=False)
+    run = Run(rt, parts, sources, pairs)
+    rt.start()
+    try:
+        yield run
+    finally:
+        rt.stop()
+        parts.release()
+
+
+def codes(pair: StereoPair) -> tuple[int, int]:
+    return code.decode(pair.left.image), code.decode(pair.right.image)
+
+
+def assert_no_mixed_pair(pairs: list[StereoPair]) -> list[int]:
+    """Both halves of every pair show one exposure; pairs in exposure order."""
+    assert pairs, "no pair at all"
+    mixed = [codes(p) for p in pairs if codes(p)[0] != codes(p)[1]]
+    assert not mixed, f"mixed pairs (left, right exposure): {mixed[:5]}"
+    seen = [codes(p)[0] for p in pairs]
+    assert all((b - a) % WRAP in range(1, 1000) for a, b in itertools.pairwise(seen)), (
+        f"pairs out of order or repeated: {seen}"
+    )
+    return seen
+
+
+def missing(seen: set[int], lo: int, hi: int) -> set[int]:
+    return {k for k in range(lo, hi + 1) if k not in seen}
+
+
+@pytest.mark.parametrize("sync", MODES)
+def test_independent_drops_never_mix_a_pair_and_are_counted(sync: str) -> None:
+    with sim_rig(f"drops-{sync}", sync, drop_left=0.05, drop_right=0.05, seed=5) as run:
+        wait_until(lambda: len(run.pairs) >= 70, 60, "70 pairs")
+    seen = assert_no_mixed_pair(run.pairs)
+    lo, hi = seen[0], seen[-1]
+    stats = run.rt.pairer.stats
+    # the books balance: every frame that reached the pairing is paired, dropped or waiting
+    assert stats.balance("left") + stats.balance("right") == run.rt.pairer.pending
+    if sync == "side_by_side":
+        cam = run.sources["stereo"]
+        # one device: a missed trigger loses both views, so the host never sees it
+        gaps = missing(set(cam.seen), lo, hi)
+        assert gaps, "seed gave no drop in range: the test would prove nothing"
+        assert len(gaps) <= cam.missed_triggers <= len(gaps) + 3
+        assert stats.pairs == stats.frames_in["left"] == stats.frames_in["right"]
+        return
+    left, right = run.sources["left"], run.sources["right"]
+    seen_l, seen_r = set(left.seen), set(right.seen)
+    miss_l, miss_r = missing(seen_l, lo, hi), missing(seen_r, lo, hi)
+    assert miss_l and miss_r, "seed gave no drop on a side: the test would prove nothing"
+    # the cameras counted what they missed (a few more may fall outside the paired range)
+    assert len(miss_l) <= left.missed_triggers <= len(miss_l) + 4
+    assert len(miss_r) <= right.missed_triggers <= len(miss_r) + 4
+    # every exposure both cameras delivered in the range was paired (frame_counter: relocks
+    # after a drop cost a few)
+    paired, both = set(seen), {k for k in range(lo, hi + 1) if k in seen_l and k in seen_r}
+    assert paired <= both
+    if sync != "frame_counter":
+        assert paired == both
+    lone_r, lone_l = len(miss_l - miss_r), len(miss_r - miss_l)
+    orphans = stats.dropped["right"]["orphan"], stats.dropped["left"]["orphan"]
+    if sync == "frame_counter":
+        # a missed trigger moves the counters' offset: the lock is lost (never a wrong
+        # pair) and taken again, so more frames go unpaired than were lost
+        lost = {s: sum(stats.dropped[s].values()) for s in ("left", "right")}
+        assert lost["right"] >= lone_r and lost["left"] >= lone_l
+        assert run.rt.pairer.losses >= 1  # type: ignore[attr-defined]
+    else:
+        # a lone frame in range is an orphan of its side; at most one more at each end
+        assert lone_r <= orphans[0] <= lone_r + 2, (orphans, lone_r)
+        assert lone_l <= orphans[1] <= lone_l + 2, (orphans, lone_l)
+
+
+@pytest.mark.parametrize("sync", MODES)
+def test_a_stale_first_frame_gives_no_off_by_one(sync: str) -> None:
+    with sim_rig(f"stale-{sync}", sync, stale_first_frame=True) as run:
+        wait_until(lambda: len(run.pairs) >= 30, 60, "30 pairs")
+    first = run.sources["stereo" if sync == "side_by_side" else "left"].frames
+    # the camera did hand out a stale image first: its device stamp is an hour old
+    assert first[1].device_ts_ns - first[0].device_ts_ns > 3000 * 10**9
+    seen = assert_no_mixed_pair(run.pairs)
+    if sync != "side_by_side":
+        # from the first pair on, every exposure both cameras delivered was paired
+        both = set(run.sources["left"].seen) & set(run.sources["right"].seen)
+        assert {k for k in both if (k - seen[0]) % WRAP <= (seen[-1] - seen[0]) % WRAP} == set(seen)
+
+
+@pytest.mark.parametrize("sync", ("free_run", "trigger"))
+def test_skewed_cameras_pair_correctly_and_the_skew_is_measured(sync: str) -> None:
+    with sim_rig(f"skew-{sync}", sync, skew_ms=3.0, skew_jitter_ms=1.0, seed=3) as run:
+        wait_until(lambda: len(run.pairs) >= 60, 60, "60 pairs")
+    seen = assert_no_mixed_pair(run.pairs)
+    assert len(seen) >= 60
+    stats = run.rt.pairer.stats
+    skews = stats.recent_skews_ms()
+    # right exposes 3 ms (sd 1 ms) after left; both deliver with the same latency
+    assert 2.0 <= float(np.median(skews)) <= 4.5, float(np.median(skews))
+    hist = stats.as_dict()["skew_ms"]["histogram"]  # type: ignore[index]
+    near = hist["le_2ms"] + hist["le_5ms"]
+    assert near >= 0.8 * stats.pairs, hist
