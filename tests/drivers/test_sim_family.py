@@ -132,3 +132,38 @@ def test_sim_images_too_narrow_for_the_trigger_code_are_refused() -> None:
         assert cam.state == "closed"
     finally:
         SimWorld.remove("fam-narrow")
+
+
+@pytest.mark.parametrize(
+    ("sync", "sources", "has_trigger", "params"),
+    [
+        ("trigger", {"left", "right"}, True, {}),
+        ("frame_counter", {"left", "right"}, True, {"fps": 20.0}),
+        ("free_run", {"left", "right"}, False, {"fps": 25.0}),
+        ("side_by_side", {"stereo"}, True, {}),
+    ],
+)
+def test_sim_sync_gives_the_parts_of_each_rig_shape(
+    sync: str, sources: set[str], has_trigger: bool, params: dict
+) -> None:
+    from rigsync.drivers.sim import SimStereoCamera
+
+    rig = sim_rig(
+        f"fam-sync-{sync.replace('_', '-')}",
+        cameras={"width": 256, "height": 192, "fps": 25.0},
+        trigger={"port": "sim://", "rate_hz": 20.0},
+        sim={"sync": sync},
+    )
+    parts = build_rig(rig)
+    try:
+        assert parts.pairing == sync
+        assert set(parts.sources) == sources == set(parts.nominal_latency_ms)
+        assert (parts.trigger is not None) == has_trigger
+        assert parts.pairing_params == params
+        if sync == "side_by_side":
+            assert isinstance(parts.stereo, SimStereoCamera)
+        else:
+            free = [cam.free_run for cam in parts.sources.values()]  # type: ignore[attr-defined]
+            assert free == [sync == "free_run"] * 2
+    finally:
+        parts.release()
