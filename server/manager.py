@@ -148,8 +148,6 @@ class ManagedRig:
             log.error("rig %s: cannot start: %s", self.name, exc)
             return
         try:
-            if parts.pairing != "trigger" or parts.trigger is None:
-                raise ValueError(f"{parts.pairing} pairing is not part of the rig runtime yet")
             self.calibration = load_source(parts.calibration)
             curve = None
             if self.config.range_curve is not None:
@@ -187,17 +185,13 @@ class ManagedRig:
 
         self._make_pipeline = make_pipeline
         self.pipeline = make_pipeline()
-        assert parts.left is not None and parts.right is not None
-        self.runtime = RigRuntime(
-            self.name,
-            parts.left,
-            parts.right,
-            parts.trigger,
+        self.runtime = RigRuntime.from_parts(
+            parts,
             self._compute,
             self._publish,
+            name=self.name,
             workers=self.workers,
             gain_mirroring=getattr(cams, "gain_mirroring", False),
-            nominal_latency_ms=parts.nominal_latency_ms,
             mirror=MirrorSettings(
                 step=getattr(cams, "mirror_gain_step", 0.5),
                 min_interval_s=getattr(cams, "mirror_interval_ms", 20.0) / 1e3,

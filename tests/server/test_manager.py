@@ -8,6 +8,7 @@ import os
 import threading
 import time
 
+import cv2
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -310,3 +311,31 @@ def test_a_covered_camera_degrades_the_rig_and_reads_as_unknown() -> None:
         assert scans["blind"] is None
         near = [r for r in scans["horizontal"]["ranges"] if r is not None]
         assert min(near) == pytest.approx(4.0, rel=0.03)
+
+
+@pytest.mark.parametrize("mode", ["trigger", "frame_counter", "free_run", "side_by_side"])
+def test_every_sync_mode_is_served_end_to_end(mode: str) -> None:
+    """Each way the cameras can be synchronised, through the service: a
+    served pair shows one exposure number in both halves, and depth sees the
+    box."""
+    from rigsync.drivers.sim import code
+
+    rig = SimRig(name=f"m-{mode.replace('_', '-')}", kind="sim", sim={"sync": mode})
+    with TestClient(create_app(ConfigFile(rigs=[rig]))) as client:
+        base = f"/rigs/{rig.name}"
+        wait_until(lambda: client.get(f"{base}/scans/latest").status_code == 200, 60, "a pair")
+        for _ in range(3):
+            resp = client.get(f"{base}/images/pair/latest")
+            img = cv2.imdecode(np.frombuffer(resp.content, np.uint8), cv2.IMREAD_UNCHANGED)
+            assert code.decode(img[:, :752]) == code.decode(img[:, 752:])
+        wait_until(
+            lambda: (
+                (d := client.get(base).json())["state"] == "running"
+                and d["health"]["pairing"]["pairs"] > 5
+            ),
+            30,
+            f"the {mode} rig running with pairs",
+        )
+        scans = client.get(f"{base}/scans/latest").json()
+        ranges = [r for r in scans["horizontal"]["ranges"] if r is not None]
+        assert min(ranges) == pytest.approx(4.0, rel=0.03)
