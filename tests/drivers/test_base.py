@@ -21,37 +21,20 @@ from rigsync.drivers.base import (
     Frame,
 )
 
+from tests.drivers.hooks import RecordedHooks
+
 IMG = np.zeros((2, 2), np.uint8)
 
 
-class FakeCamera(CameraBase):
+class FakeCamera(RecordedHooks, CameraBase):
     """Records the hooks it was called with; ``fail`` makes one hook raise."""
 
     driver = "fake"
 
     def __init__(self, name: str = "cam0") -> None:
         super().__init__(name)
-        self.calls: list[str] = []
-        self.fail: dict[str, Exception] = {}
-        self.read_result: Exception | None = None
+        self._init_hooks()
         self._n = 0
-
-    def _hook(self, name: str) -> None:
-        self.calls.append(name)
-        if name in self.fail:
-            raise self.fail[name]
-
-    def _open(self) -> None:
-        self._hook("open")
-
-    def _close(self) -> None:
-        self._hook("close")
-
-    def _start(self) -> None:
-        self._hook("start")
-
-    def _stop(self) -> None:
-        self._hook("stop")
 
     def _read(self, timeout: float) -> Frame:
         if self.read_result is not None:

@@ -15,35 +15,18 @@ from rigsync.drivers.base import (
 )
 from rigsync.drivers.sim import SimConfig, SimTrigger, SimWorld
 
+from tests.drivers.hooks import RecordedHooks
 
-class FakeTrigger(TriggerBase):
+
+class FakeTrigger(RecordedHooks, TriggerBase):
     """Records the hooks it was called with; ``fail`` makes one hook raise."""
 
     driver = "fake"
 
     def __init__(self, name: str = "trig0", rate_hz: float = 20.0, width_us: float = 500.0):
         super().__init__(name, rate_hz=rate_hz, width_us=width_us)
-        self.calls: list[str] = []
-        self.fail: dict[str, Exception] = {}
-        self.read_result: Exception | None = None
+        self._init_hooks()
         self.seq = 0
-
-    def _hook(self, name: str) -> None:
-        self.calls.append(name)
-        if name in self.fail:
-            raise self.fail[name]
-
-    def _open(self) -> None:
-        self._hook("open")
-
-    def _close(self) -> None:
-        self._hook("close")
-
-    def _start(self) -> None:
-        self._hook("start")
-
-    def _stop(self) -> None:
-        self._hook("stop")
 
     def _read_pulse(self, timeout: float) -> TriggerPulse:
         if self.read_result is not None:
