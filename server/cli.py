@@ -115,6 +115,8 @@ def serve(
     for name in names:
         line(f"  {base}/rigs/{name}/scans/latest")
         line(f"  {base}/rigs/{name}/depth/latest")
+        line(f"  {base}/rigs/{name}/health")
+    line(f"  {base}/metrics")
     line(f"  {base}/docs")
     uvicorn.run(application, host=host, port=port, log_level=level)
 
