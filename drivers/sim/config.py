@@ -116,3 +116,7 @@ class SimConfig(BaseModel):
     cover_side: Literal["left", "right"] = "left"  # a lens covered: black frames, still streaming
     cover_at_s: Annotated[float, Field(ge=0.0)] | None = None
     cover_for_s: Annotated[float, Field(gt=0.0)] = 2.0
+    # the trigger goes silent (a stalled generator, a cut trigger line): from this scene
+    # time on, for that span, no camera is fired and no pulse is reported; then it resumes
+    trigger_silent_at_s: Annotated[float, Field(ge=0.0)] | None = None
+    trigger_silent_for_s: Annotated[float, Field(gt=0.0)] = 2.0

@@ -215,6 +215,13 @@ class SimWorld:
             side == "left" and at is not None and at <= scene_t < at + self.config.disconnect_for_s
         )
 
+    def trigger_silent(self, scene_t: float) -> bool:
+        """The trigger fires no camera and reports no pulse at ``scene_t``;
+        its timer (sequence numbers, scene time) runs on, so the pulses lost
+        are a gap in the sequence when it comes back."""
+        at = self.config.trigger_silent_at_s
+        return at is not None and at <= scene_t < at + self.config.trigger_silent_for_s
+
     def covered(self, side: str, scene_t: float) -> bool:
         """The lens of ``side`` is covered (a hand, a lens cap, mud): the
         camera keeps streaming, but sees no light."""
@@ -647,11 +654,11 @@ class SimTrigger(TriggerBase):
             world = self._world
             if world is None or stop.is_set():
                 return
-            job = _Job(self._seq, due, self._scene_t)
-            world.fire(job)
-            pulse = TriggerPulse(seq=self._seq, host_ts_ns=due, device_ts_ns=due - origin)
-            if put_dropping_oldest(self._pulses, pulse):
-                self.dropped_reports += 1
+            if not world.trigger_silent(self._scene_t):
+                world.fire(_Job(self._seq, due, self._scene_t))
+                pulse = TriggerPulse(seq=self._seq, host_ts_ns=due, device_ts_ns=due - origin)
+                if put_dropping_oldest(self._pulses, pulse):
+                    self.dropped_reports += 1
             self._seq += 1
             self._scene_t += 1.0 / rate
             k += 1

@@ -17,7 +17,7 @@ from rigsync.drivers.families import RigParts, build_rig
 from rigsync.drivers.sim import code
 from rigsync.server.config import SimRig
 from rigsync.sync.pairing import StereoPair
-from rigsync.sync.runtime import RigRuntime
+from rigsync.sync.runtime import RigRuntime, RigState
 
 from tests.waiting import wait_until
 
@@ -54,7 +54,9 @@ class Run:
 
 
 @contextmanager
-def sim_rig(name: str, sync: str, **sim: object) -> Iterator[Run]:
+def sim_rig(
+    name: str, sync: str, runtime: dict[str, object] | None = None, **sim: object
+) -> Iterator[Run]:
     rig = SimRig.model_validate(
         {
             "kind": "sim",
@@ -76,7 +78,9 @@ def sim_rig(name: str, sync: str, **sim: object) -> Iterator[Run]:
         with lock:
             pairs.append(pair)
 
-    rt = RigRuntime.from_parts(parts, lambda pair: pair, publish, gain_mirroring=False)
+    rt = RigRuntime.from_parts(
+        parts, lambda pair: pair, publish, gain_mirroring=False, **(runtime or {})
+    )
     run = Run(rt, parts, sources, pairs)
     rt.start()
     try:
@@ -177,3 +181,80 @@ def test_skewed_cameras_pair_correctly_and_the_skew_is_measured(sync: str) -> No
     hist = stats.as_dict()["skew_ms"]["histogram"]  # type: ignore[index]
     near = hist["le_2ms"] + hist["le_5ms"]
     assert near >= 0.8 * stats.pairs, hist
+
+
+def test_a_silent_trigger_degrades_the_rig_and_it_recovers() -> None:
+    # exposures 30..89 are never fired: the trigger is silent for 3 s from scene time 1.5 s
+    silent = {"trigger_silent_at_s": 1.5, "trigger_silent_for_s": 3.0}
+    with sim_rig("silent-trigger", "trigger", **silent) as run:
+        rt = run.rt
+        wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to run")
+        reason = wait_until(
+            lambda: rt.state is RigState.DEGRADED and rt.reason, 60, "the rig to degrade"
+        )
+        assert "no stereo pair" in reason, reason
+        wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to recover")
+        wait_until(lambda: run.pairs and codes(run.pairs[-1])[0] >= 110, 60, "pairs past 110")
+        timeouts = rt.health["trigger"].timeouts
+    seen = assert_no_mixed_pair(run.pairs)
+    assert seen[0] < 30, f"no pair before the silence: the test proves nothing ({seen[:3]})"
+    assert not {k for k in seen if 30 <= k < 90}, "a pair from a pulse never fired"
+    assert sum(k >= 90 for k in seen) >= 15, f"too few pairs after the silence: {seen[-5:]}"
+    # the trigger stopped reporting: its reads timed out (1 s each) while it was silent
+    assert timeouts >= 1
+    # after the silence every exposure both cameras delivered was paired again
+    both = set(run.sources["left"].seen) & set(run.sources["right"].seen)
+    assert {k for k in both if 90 <= k <= seen[-1]} == {k for k in seen if k >= 90}
+
+
+@pytest.mark.parametrize("sync", ("free_run", "frame_counter", "side_by_side"))
+def test_a_disconnected_camera_degrades_the_rig_and_it_recovers(sync: str) -> None:
+    # the left camera (the stereo device, side by side) is off the bus for exposures 30..69
+    gone = {"disconnect_left_at_s": 1.5, "disconnect_for_s": 2.0}
+    with sim_rig(f"disc-{sync}", sync, runtime={"retry_s": 0.2}, **gone) as run:
+        rt = run.rt
+        key = "stereo" if sync == "side_by_side" else "left"
+        camera = run.parts.sources[key].name
+        wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to run")
+        reason = wait_until(
+            lambda: rt.state is RigState.DEGRADED and rt.reason, 60, "the rig to degrade"
+        )
+        assert camera in reason and "disconnect" in reason, reason
+        wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to recover")
+        assert rt.reason is None
+        wait_until(lambda: run.pairs and codes(run.pairs[-1])[0] >= 100, 60, "pairs past 100")
+    assert rt.health[key].reconnects >= 1
+    seen = assert_no_mixed_pair(run.pairs)
+    assert seen[0] < 30, f"no pair before the disconnect: the test proves nothing ({seen[:3]})"
+    assert not {k for k in seen if 30 <= k < 70}, "a pair from while the camera was gone"
+    assert sum(k >= 70 for k in seen) >= 15, f"too few pairs after the gap: {seen[-5:]}"
+
+
+def _left_in_queue(rt: RigRuntime) -> dict[str, int]:
+    """Frames the stopped runtime read but never handed to its pairer, by side."""
+    left = {"left": 0, "right": 0}
+    frames = rt._run.frames  # type: ignore[union-attr]  # the stopped run's queue
+    while not frames.empty():
+        side, _ = frames.get_nowait()
+        left[side] += 1
+    return left
+
+
+@pytest.mark.parametrize("sync", ("trigger", "free_run"))
+def test_every_frame_is_accounted_for_under_drops(sync: str) -> None:
+    with sim_rig(f"books-{sync}", sync, drop_left=0.05, drop_right=0.05, seed=7) as run:
+        wait_until(lambda: len(run.pairs) >= 60, 60, "60 pairs")
+    rt = run.rt
+    queued = _left_in_queue(rt)
+    rt.pairer.flush()  # the stream ended: whatever waits is paired or dropped now
+    assert rt.pairer.pending == 0
+    stats = rt.pairer.stats
+    assert rt.counters.queue_drops == 0  # the runtime's queue drops carry no side
+    for side in ("left", "right"):
+        cam = run.sources[side]
+        dropped = sum(stats.dropped[side].values())
+        assert dropped > 0, f"{side}: nothing dropped, the test would prove nothing"
+        # frames that reached the pairer: in a pair or dropped with a cause
+        assert stats.frames_in[side] == stats.pairs + dropped, (side, stats.as_dict())
+        # frames the camera delivered: reached the pairer, or were still queued at the stop
+        assert cam.stats.frames == len(cam.frames) == stats.frames_in[side] + queued[side]
