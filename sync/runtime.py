@@ -197,6 +197,7 @@ class RigRuntime(Generic[R]):
         self.errors = ThreadErrors(name)
         self.started_at: float | None = None
         self.last_pair_at: float | None = None
+        self.last_pulse_at: float | None = None  # monotonic time of the last trigger pulse
         self._running = threading.Event()
         self._run: _Run | None = None
         self._stuck: list[threading.Thread] = []
@@ -395,10 +396,21 @@ class RigRuntime(Generic[R]):
             )
         idle = now - self.last_pair_at
         if idle > self.STALL_S:
-            return RigState.DEGRADED, self._with_last_error(
-                f"no stereo pair for {idle:.1f}s", idle + self.STALL_S
-            )
+            reason = f"no stereo pair for {idle:.1f}s"
+            silent = self._trigger_silence(now)
+            if silent is not None:
+                reason += f"; {silent}"
+            return RigState.DEGRADED, self._with_last_error(reason, idle + self.STALL_S)
         return RigState.RUNNING, None
+
+    def _trigger_silence(self, now: float) -> str | None:
+        """The trigger, when it is what went quiet: no pulse for the stall time."""
+        if self.trigger is None or self.pairing != "trigger" or self.last_pulse_at is None:
+            return None
+        quiet = now - self.last_pulse_at
+        if quiet <= self.STALL_S:
+            return None
+        return f"trigger {self.trigger.name}: no pulse for {quiet:.1f}s"
 
     def _processing_failure(self, now: float) -> str | None:
         n, since, error = self._failing_pairs, self._failing_since, self._failing_error
@@ -513,6 +525,7 @@ class RigRuntime(Generic[R]):
             self._failed(run, "trigger", self.trigger, exc)
             return
         self.book.add(pulse)
+        self.last_pulse_at = time.monotonic()
 
     # -- pairing and processing ------------------------------------------------------
     def _pair_step(self, run: _Run) -> None:

@@ -193,6 +193,7 @@ def test_a_silent_trigger_degrades_the_rig_and_it_recovers() -> None:
             lambda: rt.state is RigState.DEGRADED and rt.reason, 60, "the rig to degrade"
         )
         assert "no stereo pair" in reason, reason
+        assert f"trigger {rt.trigger.name}: no pulse for " in reason, reason  # what went quiet
         wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to recover")
         wait_until(lambda: run.pairs and codes(run.pairs[-1])[0] >= 110, 60, "pairs past 110")
         timeouts = rt.health["trigger"].timeouts
