@@ -12,37 +12,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
-from rigsync.drivers.base import Camera, Frame
 from rigsync.drivers.families import RigParts, build_rig
 from rigsync.drivers.sim import code
 from rigsync.server.config import SimRig
 from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigRuntime, RigState
 
+from tests.recording import Recording
 from tests.waiting import wait_until
 
 MODES = ("trigger", "frame_counter", "free_run", "side_by_side")
 WRAP = 2**32
-
-
-class Recording:
-    """A camera wrapper that keeps every frame the runtime read."""
-
-    def __init__(self, camera: Camera) -> None:
-        self._camera = camera
-        self.frames: list[Frame] = []
-
-    def read(self, timeout: float) -> Frame:
-        f = self._camera.read(timeout)
-        self.frames.append(f)
-        return f
-
-    @property
-    def seen(self) -> list[int]:
-        return [code.decode(f.image) for f in self.frames]
-
-    def __getattr__(self, name: str):  # everything else goes to the camera
-        return getattr(self._camera, name)
 
 
 @dataclass

@@ -12,28 +12,12 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 
 import pytest
-from rigsync.drivers.base import Camera, Frame
 from rigsync.drivers.sim import SimCamera, SimConfig, SimTrigger, SimWorld, code
 from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigRuntime, RigState
 
+from tests.recording import Recording
 from tests.waiting import wait_until
-
-
-class Recording:
-    """A camera wrapper that notes the true trigger of every frame read."""
-
-    def __init__(self, camera: Camera) -> None:
-        self._camera = camera
-        self.seen: list[int] = []
-
-    def read(self, timeout: float) -> Frame:
-        f = self._camera.read(timeout)
-        self.seen.append(code.decode(f.image))
-        return f
-
-    def __getattr__(self, name: str):  # everything else goes to the camera
-        return getattr(self._camera, name)
 
 
 @dataclass

@@ -374,14 +374,19 @@ def test_control_greedy_nearest_mixes_under_the_same_jitter() -> None:
     assert len(mixed(pairs)) > 10
 
 
-def test_control_a_full_period_tolerance_mixes_under_drops() -> None:
-    keep_l, keep_r = drops(3)
+def skewed_by_3ms(keep_l: np.ndarray, keep_r: np.ndarray) -> list[Event]:
+    """Exposures k every period, the right 3 ms after the left; only the kept."""
     events: list[Event] = []
     for k in range(N):
         if keep_l[k]:
             events.append((k * P, 0, "left", frame(k, k * P, "left")))
         if keep_r[k]:
             events.append((k * P + 3 * MS, 1, "right", frame(k, k * P + 3 * MS, "right")))
+    return events
+
+
+def test_control_a_full_period_tolerance_mixes_under_drops() -> None:
+    events = skewed_by_3ms(*drops(3))
     assert mixed(feed(ApproximateTimePairer(FPS), list(events))) == []
     assert len(mixed(feed(ApproximateTimePairer(tolerance_ns=P), events))) > 0
 
@@ -452,13 +457,7 @@ def test_approximate_time_with_a_minimum_interval_emits_without_waiting() -> Non
     """With a promise that one camera's stamps are at least half a period
     apart, a pair comes out on its later frame's push, and the pairs are the
     same as when waiting for proof."""
-    keep_l, keep_r = drops(6)
-    events: list[Event] = []
-    for k in range(N):
-        if keep_l[k]:
-            events.append((k * P, 0, "left", frame(k, k * P, "left")))
-        if keep_r[k]:
-            events.append((k * P + 3 * MS, 1, "right", frame(k, k * P + 3 * MS, "right")))
+    events = skewed_by_3ms(*drops(6))
     waited = feed(ApproximateTimePairer(FPS), list(events))
     m = ApproximateTimePairer(FPS, min_interval_ns=P // 2)
     at_once = 0
