@@ -50,8 +50,8 @@ from rigsync.drivers.sim import (
     SimConfig,
     stereo_geometry,
 )
-from rigsync.server.config import rig_model
-from rigsync.server.manager import ManagedRig
+from rigsync.rig.config import rig_model
+from rigsync.rig.managed import ManagedRig
 
 UAV_MATCHER = matcher_defaults("ueye_pair")
 ZED_MATCHER = matcher_defaults("zed")

@@ -142,7 +142,7 @@ def main() -> None:
         [
             sys.executable,
             "-m",
-            "rigsync.server.cli",
+            "rigsync.cli.main",
             "serve",
             "--port",
             str(port),

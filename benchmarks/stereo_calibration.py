@@ -32,10 +32,10 @@ from rigsync.calibration.stereo import (
     opencv_sample_calibration,
     rectified_row_error,
 )
+from rigsync.cli.files import read_image
 from rigsync.drivers.sim import SimConfig, stereo_geometry
 from rigsync.drivers.sim.board import BoardRenderer, board_poses, render_pair
 from rigsync.drivers.sim.scene import undistort_points
-from rigsync.server.files import read_image
 
 
 def synthetic(views: int, seed: int, spread: float = 1.0):

@@ -48,3 +48,12 @@ def to_millimetres(depth: np.ndarray) -> np.ndarray:
     mm = np.nan_to_num(depth * np.float32(MM_PER_M), nan=0.0, posinf=0.0, neginf=0.0)
     mm[(mm < 0.5) | (mm > 65535.0)] = 0.0
     return np.rint(mm).astype(np.uint16)
+
+
+def disparity_colour(disparity: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """JET colour map of the disparity over the searched range, as the source
+    rigs showed it; black where there is no disparity."""
+    scaled = np.clip((np.nan_to_num(disparity, nan=lo) - lo) / max(hi - lo, 1e-6), 0, 1)
+    colour = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_JET)
+    colour[~np.isfinite(disparity)] = 0
+    return colour

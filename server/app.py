@@ -26,14 +26,14 @@ from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from rigsync.depth.params import error_message
-from rigsync.drivers.version import version
+from rigsync.rig import version
+from rigsync.rig.config import ConfigFile, default_config, rig_kinds
+from rigsync.rig.manager import RigManager
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from . import routes
 from .auth import load_token, read_access
-from .config import ConfigFile, default_config, rig_kinds
 from .encoding import EncodeCache, tune_malloc
-from .manager import RigManager
 from .metrics import RigMetrics
 from .streams import StreamHub
 

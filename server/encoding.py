@@ -41,11 +41,9 @@ from concurrent.futures import Future, ThreadPoolExecutor
 
 import cv2
 import numpy as np
-from rigsync.depth.depth import to_millimetres
+from rigsync.depth.depth import disparity_colour, to_millimetres
 from rigsync.depth.pipeline import Result
-
-from .depth_cli import disparity_colour
-from .manager import Latest
+from rigsync.rig.managed import Latest
 
 log = logging.getLogger(__name__)
 

@@ -38,12 +38,11 @@ from prometheus_client.core import (
 )
 from prometheus_client.registry import Collector
 from rigsync.depth.pipeline import Result
-from rigsync.drivers.base import now_ns
-from rigsync.drivers.version import version
+from rigsync.rig import now_ns, version
+from rigsync.rig.managed import ManagedRig
+from rigsync.rig.manager import RigManager
 from rigsync.sync.errors import ThreadError
 from rigsync.sync.pairing import SKEW_BUCKETS_MS, StereoPair
-
-from .manager import ManagedRig, RigManager
 
 if TYPE_CHECKING:
     from .streams import StreamHub

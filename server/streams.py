@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rigsync.depth.pipeline import Result
+from rigsync.rig.managed import Latest, ManagedRig
+from rigsync.rig.manager import RigManager
 from rigsync.sync.pairing import StereoPair
-
-from .manager import Latest, ManagedRig, RigManager
 
 log = logging.getLogger(__name__)
 

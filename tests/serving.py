@@ -77,7 +77,7 @@ class Service:
         if config is not None:
             args += ["--config", str(config)]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "rigsync.server.cli", "serve", *args],
+            [sys.executable, "-m", "rigsync.cli.main", "serve", *args],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,

@@ -24,7 +24,7 @@ from typing import Any
 
 import pytest
 import typer
-from rigsync.server.cli import app
+from rigsync.cli.main import app
 
 REPO = Path(__file__).resolve().parents[1]
 # the folders, as rigsync.*

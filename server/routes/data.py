@@ -19,6 +19,8 @@ from fastapi import APIRouter, HTTPException, Path, Query
 from fastapi.responses import Response
 from pydantic import BaseModel, Field
 from rigsync.depth.panoramic import PanoramicPipeline
+from rigsync.rig.managed import Latest, ManagedRig, ObstacleReport
+from rigsync.rig.odometry import OdometryPose, OdometryWorker
 
 from ..api_models import ObstaclesLatest, Scans
 from ..encoding import (
@@ -29,8 +31,6 @@ from ..encoding import (
     npy_bytes,
     ply_bytes,
 )
-from ..manager import Latest, ManagedRig, ObstacleReport
-from ..odometry import OdometryPose, OdometryWorker
 from .deps import (
     BINARY,
     ERRORS,

@@ -23,11 +23,12 @@ from fastapi import Depends, HTTPException, Path, Query, Request
 from fastapi.responses import Response
 from pydantic import BaseModel, Field
 from rigsync.depth.pipeline import Result
+from rigsync.rig.managed import Latest, ManagedRig
+from rigsync.rig.manager import RigManager
 from rigsync.sync.pairing import StereoPair
 
 from ..auth import shown
 from ..encoding import EncodeCache, tune_malloc
-from ..manager import Latest, ManagedRig, RigManager
 
 log = logging.getLogger(__name__)
 

@@ -29,11 +29,10 @@ from rigsync.calibration.io import load_any, save_calibration
 from rigsync.calibration.stereo import ViewPair
 from rigsync.calibration.stereo import calibrate as run_calibration
 from rigsync.depth.odometry import quaternion_xyzw
-
-from ..auth import RequireToken, read_limited
-from ..manager import ManagedRig, RigManager, SettingRefused
-from ..odometry import checked_matrix, rotation_from_quaternion
-from ..persist import (
+from rigsync.rig.managed import ManagedRig, SettingRefused
+from rigsync.rig.manager import RigManager
+from rigsync.rig.odometry import checked_matrix, rotation_from_quaternion
+from rigsync.rig.persist import (
     PersistError,
     Problem,
     block_base,
@@ -47,6 +46,8 @@ from ..persist import (
     validate_posted_rig,
     validate_rig,
 )
+
+from ..auth import RequireToken, read_limited
 from .data import odometry_of
 from .deps import TEXT, ManagerDep, RigDep, errors, ok_body
 

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
+from rigsync.rig.managed import ManagedRig
 
 from ..api_models import RigDetail, RigSummary
-from ..manager import ManagedRig
 from .deps import ManagerDep, RigDep, errors
 
 router = APIRouter(prefix="/rigs", tags=["rigs"])

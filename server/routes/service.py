@@ -24,7 +24,7 @@ from importlib.resources import files
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BaseModel, Field
-from rigsync.drivers.version import version
+from rigsync.rig import version
 
 from ..api_models import Health, Index
 from ..auth import READ_COOKIE, RequireToken, public_read, read_key

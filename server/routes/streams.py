@@ -32,12 +32,13 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Path, Query, Request, WebSocket
 from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel, Field
+from rigsync.rig.managed import Latest, ManagedRig
+from rigsync.rig.manager import RigManager
+from rigsync.rig.odometry import OdometryPose
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from ..api_models import RigHealth
 from ..encoding import EncodeCache
-from ..manager import Latest, ManagedRig, RigManager
-from ..odometry import OdometryPose
 from ..streams import RigStream, StreamHub, Subscriber, hub_of
 from .data import obstacles as obstacles_route
 from .data import odometry_body

@@ -8,10 +8,10 @@ import json
 from pathlib import Path
 
 import cv2
+from rigsync.cli.main import app
 from rigsync.drivers.board import Board
 from rigsync.drivers.sim import SimConfig, stereo_geometry
 from rigsync.drivers.sim.board import BoardRenderer, board_poses, render_pair
-from rigsync.server.cli import app
 from typer.testing import CliRunner
 
 W, H = 752, 480

@@ -183,7 +183,7 @@ def test_a_broken_plugin_is_logged_and_skipped(fresh, monkeypatch, caplog) -> No
 def test_a_plugin_family_brings_its_config_which_is_checked_like_a_builtin_one(
     fresh, monkeypatch, tmp_path: Path
 ) -> None:
-    from rigsync.server.config import ConfigError, load_config
+    from rigsync.rig.config import ConfigError, load_config
 
     toy = Toy()
     fake_entry_points(monkeypatch, [entry_point("toy", "toypkg:family", toy)], [])

@@ -13,7 +13,7 @@ from rigsync.drivers.families import build_rig
 from rigsync.drivers.sim import SimCamera, SimConfig, SimTrigger, SimWorld
 from rigsync.drivers.sim.family import EXACT
 from rigsync.drivers.sim.scene import stereo_geometry
-from rigsync.server.config import rig_model
+from rigsync.rig.config import rig_model
 
 SimRig = rig_model("sim")
 

@@ -22,7 +22,7 @@ from rigsync.drivers.sim.motion import (
     room_around,
 )
 from rigsync.drivers.sim.scene import Scene
-from rigsync.server.config import rig_model
+from rigsync.rig.config import rig_model
 from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigRuntime
 

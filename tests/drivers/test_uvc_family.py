@@ -21,8 +21,8 @@ from rigsync.drivers.sim import code
 from rigsync.drivers.sim.config import SimConfig
 from rigsync.drivers.sim.scene import stereo_geometry
 from rigsync.drivers.uvc import FAMILY, EndOfStream, UVCCamera, UvcPairCameras, UvcSettings
+from rigsync.rig.config import ConfigFile, rig_model
 from rigsync.server.app import create_app
-from rigsync.server.config import ConfigFile, rig_model
 from rigsync.server.metrics import device_counters
 from rigsync.sync.strategies import make_pairer
 

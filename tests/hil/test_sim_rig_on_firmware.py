@@ -21,8 +21,8 @@ import pytest
 from fastapi.testclient import TestClient
 from rigsync.drivers.sim import code
 from rigsync.drivers.sim.simavr import SimAvrTrigger
+from rigsync.rig.config import ConfigFile, rig_model
 from rigsync.server.app import create_app
-from rigsync.server.config import ConfigFile, rig_model
 
 from tests.hil.test_driver import wait_for_banner
 from tests.waiting import wait_until

@@ -57,7 +57,7 @@ class Service:
         self.client = httpx.Client(base_url=self.url, timeout=5.0)
 
     def start(self, wait_for_scans: bool = True) -> None:
-        cmd = [sys.executable, "-m", "rigsync.server.cli", "serve", "--port", str(self.port)]
+        cmd = [sys.executable, "-m", "rigsync.cli.main", "serve", "--port", str(self.port)]
         if self.config is not None:
             cmd += ["--config", str(self.config)]
         self.proc = subprocess.Popen(

@@ -15,8 +15,8 @@ import pytest
 from fastapi.testclient import TestClient
 from rigsync.drivers.sim import code
 from rigsync.drivers.sim.trigger_board import FakeTriggerBoard
+from rigsync.rig.config import ConfigFile, rig_model
 from rigsync.server.app import create_app
-from rigsync.server.config import ConfigFile, rig_model
 
 from tests.waiting import wait_until
 

@@ -22,9 +22,9 @@ import numpy as np
 import pytest
 from fastapi import FastAPI
 from rigsync.drivers.sim import code
+from rigsync.rig.managed import Latest
 from rigsync.server.app import create_app
 from rigsync.server.encoding import EncodeCache, ply_bytes
-from rigsync.server.manager import Latest
 
 from tests.serving import serve
 from tests.waiting import wait_until

@@ -13,8 +13,8 @@ import pytest
 import yaml
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
+from rigsync.rig.config import load_config
 from rigsync.server.app import create_app
-from rigsync.server.config import load_config
 from rigsync.server.routes.manage import router
 
 from tests.waiting import wait_until

@@ -20,10 +20,11 @@ import numpy as np
 import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
-from rigsync.server import odometry as odometry_module
+from rigsync.rig import odometry as odometry_module
+from rigsync.rig.config import validate_document
+from rigsync.rig.managed import ManagedRig
+from rigsync.rig.manager import RigManager
 from rigsync.server.app import create_app
-from rigsync.server.config import validate_document
-from rigsync.server.manager import ManagedRig, RigManager
 
 from tests.waiting import wait_until
 

@@ -24,8 +24,8 @@ from fastapi.testclient import TestClient
 from rigsync.calibration.range_curve import fit_range_curve, save_range_curve
 from rigsync.drivers.families import family_for
 from rigsync.drivers.panoramic import FAMILY
+from rigsync.rig.config import ConfigFile, rig_model
 from rigsync.server.app import create_app
-from rigsync.server.config import ConfigFile, rig_model
 
 from tests import panoramic_videos as pv
 from tests.waiting import wait_until

@@ -15,8 +15,8 @@ import schemathesis
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
+from rigsync.rig.config import ConfigFile, ServiceConfig, default_config
 from rigsync.server.app import create_app
-from rigsync.server.config import ConfigFile, ServiceConfig, default_config
 
 from tests.waiting import wait_until
 

@@ -22,10 +22,10 @@ import pytest
 from fastapi import APIRouter, FastAPI, Request, WebSocket
 from fastapi.testclient import TestClient
 from pydantic import BaseModel, Field
+from rigsync.rig.config import ConfigFile, ServiceConfig, default_config
 from rigsync.server import auth
 from rigsync.server.app import create_app, field_name
 from rigsync.server.auth import RequireToken, load_token, read_limited, safe_name, shown
-from rigsync.server.config import ConfigFile, ServiceConfig, default_config
 from starlette.testclient import WebSocketDenialResponse
 
 from tests.conftest import free_port
@@ -426,7 +426,7 @@ SERVER = """
 import sys, uvicorn
 sys.path.insert(0, {root!r})
 from tests.server.test_security import app_with
-from rigsync.server.config import ServiceConfig
+from rigsync.rig.config import ServiceConfig
 uvicorn.run(app_with(ServiceConfig(read_only_open={open})), host="127.0.0.1",
             port={port}, log_level="warning")
 """

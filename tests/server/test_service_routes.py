@@ -16,9 +16,9 @@ import pytest
 from fastapi import APIRouter
 from fastapi.responses import StreamingResponse
 from fastapi.testclient import TestClient
+from rigsync.rig.config import ConfigFile, rig_model
 from rigsync.server import auth
 from rigsync.server.app import create_app
-from rigsync.server.config import ConfigFile, rig_model
 
 from tests.serving import Service, listening
 from tests.waiting import wait_until

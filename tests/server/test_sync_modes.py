@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from rigsync.drivers.families import RigParts, build_rig
 from rigsync.drivers.sim import code
-from rigsync.server.config import rig_model
+from rigsync.rig.config import rig_model
 from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigRuntime, RigState
 

@@ -17,8 +17,8 @@ from rigsync.calibration.io import save_calibration
 from rigsync.calibration.model import StereoCalibration
 from rigsync.drivers.sim.config import SimConfig
 from rigsync.drivers.sim.scene import stereo_geometry
+from rigsync.rig.config import ConfigFile, rig_model
 from rigsync.server.app import create_app
-from rigsync.server.config import ConfigFile, rig_model
 
 from tests.videos import render_sim_views, write_side_by_side
 from tests.videos import write_video as write_video_file

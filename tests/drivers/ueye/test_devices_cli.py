@@ -13,7 +13,7 @@ from pathlib import Path
 def devices(env: dict[str, str]) -> tuple[list[dict], str]:
     """The JSON list on stdout, and what stderr said."""
     out = subprocess.run(
-        [sys.executable, "-m", "rigsync.server.cli", "devices", "--json"],
+        [sys.executable, "-m", "rigsync.cli.main", "devices", "--json"],
         capture_output=True,
         text=True,
         env={**os.environ, **env},

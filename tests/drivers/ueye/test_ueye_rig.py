@@ -30,8 +30,8 @@ from rigsync.drivers.sim.config import SimConfig
 from rigsync.drivers.sim.scene import stereo_geometry
 from rigsync.drivers.sim.trigger_board import FakeTriggerBoard
 from rigsync.drivers.ueye import api as ueye_api
+from rigsync.rig.config import ConfigFile, rig_model
 from rigsync.server.app import create_app
-from rigsync.server.config import ConfigFile, rig_model
 
 from tests.waiting import wait_until
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import httpx
 import pytest
 import yaml
-from rigsync.server.config import load_config
-from rigsync.server.persist import (
+from rigsync.rig.config import load_config
+from rigsync.rig.persist import (
     PersistError,
     persist_block,
     validate_posted_rig,

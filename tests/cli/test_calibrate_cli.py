@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from rigsync.calibration.io import load_any, load_calibration, save_as
 from rigsync.calibration.model import StereoCalibration
+from rigsync.cli.main import app
 from rigsync.drivers.sim import SimConfig, stereo_geometry
 from rigsync.drivers.sim.board import Board, BoardRenderer, board_poses, render_pair
-from rigsync.server.cli import app
 from typer.testing import CliRunner
 
 from tests.conftest import free_port
@@ -223,7 +223,7 @@ def test_guided_calibration_from_a_running_sim_rig(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "rigsync.server.cli",
+            "rigsync.cli.main",
             "serve",
             "--config",
             str(cfg),
@@ -251,7 +251,7 @@ def test_guided_calibration_from_a_running_sim_rig(tmp_path: Path) -> None:
             [
                 sys.executable,
                 "-m",
-                "rigsync.server.cli",
+                "rigsync.cli.main",
                 "calibrate",
                 "--rig",
                 "cal",

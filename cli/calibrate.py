@@ -475,8 +475,7 @@ def export(
     """Write the calibration a rig uses: its calibration file, or for a sim rig
     without one the exact geometry of its simulated cameras."""
     from rigsync.drivers.sim import stereo_geometry
-
-    from .config import ConfigError, default_config, load_config
+    from rigsync.rig.config import ConfigError, default_config, load_config
 
     try:
         cfg = load_config(config) if config is not None else default_config()

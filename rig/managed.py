@@ -17,7 +17,6 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -38,9 +37,6 @@ from rigsync.depth.panoramic import PanoramicPipeline
 from rigsync.depth.pipeline import Pipeline, Result
 from rigsync.drivers.base import (
     DeviceError,
-    DeviceStateError,
-    DeviceTimeout,
-    Trigger,
     left_running,
     now_ns,
 )
@@ -49,7 +45,8 @@ from rigsync.sync.gain import MirrorSettings
 from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigRuntime
 
-from .config import ConfigFile, _RigBase
+from .config import _RigBase
+from .held_trigger import HeldTrigger
 from .odometry import OdometryWorker
 
 log = logging.getLogger(__name__)
@@ -116,77 +113,6 @@ class SettingRefused(Exception):
         self.message = message
         self.status = status
         super().__init__(f"{field}: {message}")
-
-
-class HeldTrigger:
-    """A rig's trigger that a user may stop and start again while the rig runs
-    (``PATCH /rigs/{rig}/trigger {"running": false}``).
-
-    The runtime's trigger thread reopens and restarts a trigger that stops
-    on its own (a device that went away), so stopping the device itself would
-    last one retry. This wrapper stops the device and, while held, answers
-    the runtime's reads with a timeout and its restarts with nothing; every
-    other attribute is the device's own."""
-
-    def __init__(self, inner: Trigger) -> None:
-        self._inner = inner
-        self._released = threading.Event()
-        self._released.set()
-
-    @property
-    def inner(self) -> Trigger:
-        return self._inner
-
-    @property
-    def held(self) -> bool:
-        return not self._released.is_set()
-
-    @property
-    def name(self) -> str:
-        return self._inner.name
-
-    @property
-    def rate_hz(self) -> float:
-        return self._inner.rate_hz
-
-    def open(self) -> None:
-        self._inner.open()
-
-    def close(self) -> None:
-        self._inner.close()
-
-    def start(self) -> None:
-        if not self.held:
-            self._inner.start()
-
-    def stop(self) -> None:
-        self._inner.stop()
-
-    def hold(self) -> None:
-        """Stop pulsing until :meth:`release`."""
-        self._released.clear()
-        self._inner.stop()
-
-    def release(self) -> None:
-        """Pulse again (at once where the device is open; else when the
-        runtime next opens it)."""
-        self._released.set()
-        if getattr(self._inner, "is_open", False):
-            self._inner.start()
-
-    def read_pulse(self, timeout: float) -> Any:
-        if self.held:
-            self._released.wait(timeout)
-            raise DeviceTimeout(self.name, "stopped by request (PATCH trigger running: true)")
-        try:
-            return self._inner.read_pulse(timeout)
-        except DeviceStateError:
-            if self.held:  # held while this read waited
-                raise DeviceTimeout(self.name, "stopped by request") from None
-            raise
-
-    def __getattr__(self, attr: str) -> Any:
-        return getattr(self._inner, attr)
 
 
 class ManagedRig:
@@ -804,7 +730,7 @@ class ManagedRig:
         """Track the newest published pair whenever the last one is done, in a
         thread of its own at the lowest priority: it takes only the time the rig
         leaves, and the pairs it has no time for are skipped and counted
-        (:mod:`rigsync.server.odometry`). A rig without intrinsics gets no
+        (:mod:`rigsync.rig.odometry`). A rig without intrinsics gets no
         thread, only the reason in its status."""
         worker = OdometryWorker(self.name, self.config.odometry)
         self.odometry = worker
@@ -1042,67 +968,3 @@ def lower_priority() -> None:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
     except (AttributeError, OSError) as exc:  # no per-thread priorities here
         log.debug("cannot lower the priority of %s: %s", threading.current_thread().name, exc)
-
-
-class RigManager:
-    """The service's rigs by name. Rigs may be added and removed while the
-    service runs; :attr:`rigs` is replaced, never changed in place, so a
-    reader iterating it (the metrics, a listing) never sees it change.
-    ``config_path``: the file the rigs came from, where ``?persist=true``
-    writes changes back (None: the built-in config, nothing to write)."""
-
-    def __init__(self, config: ConfigFile, config_path: Path | str | None = None) -> None:
-        self.config = config
-        self.config_path = Path(config_path) if config_path is not None else None
-        self.wall_offset_ns = time.time_ns() - time.monotonic_ns()
-        self.rigs: dict[str, ManagedRig] = {
-            rig.name: ManagedRig(rig, self.wall_offset_ns) for rig in config.rigs
-        }
-        self.started_at = time.monotonic()
-        self._started = False
-        self._lock = threading.Lock()
-        #: called with each rig added while the service runs (metrics hook it)
-        self.on_added: list[Callable[[ManagedRig], None]] = []
-        #: called with the name of each rig removed
-        self.on_removed: list[Callable[[str], None]] = []
-
-    def start(self) -> None:
-        self._started = True
-        for rig in self.rigs.values():
-            rig.start()
-
-    def stop(self) -> None:
-        self._started = False
-        for rig in self.rigs.values():
-            rig.stop()
-
-    def get(self, name: str) -> ManagedRig | None:
-        return self.rigs.get(name)
-
-    def add(self, config: _RigBase, start: bool = True) -> ManagedRig:
-        """Add a rig (started when the service runs and ``start``);
-        ``KeyError`` when its name is taken."""
-        with self._lock:
-            if config.name in self.rigs:
-                raise KeyError(config.name)
-            rig = ManagedRig(config, self.wall_offset_ns)
-            # the hooks before the rig is listed: a reader of rigs (the metrics'
-            # sampler) finds what the hooks made for it (its histograms)
-            for hook in self.on_added:
-                hook(rig)
-            self.rigs = {**self.rigs, config.name: rig}
-        if start and self._started:
-            rig.start()
-        log.info("rig %s: added", config.name)
-        return rig
-
-    def remove(self, name: str) -> ManagedRig:
-        """Stop a rig and forget it; ``KeyError`` when there is none."""
-        with self._lock:
-            rig = self.rigs[name]
-            self.rigs = {k: v for k, v in self.rigs.items() if k != name}
-        rig.stop()
-        for hook in self.on_removed:
-            hook(name)
-        log.info("rig %s: removed", name)
-        return rig

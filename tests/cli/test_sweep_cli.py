@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import typer
 from rigsync.calibration.io import save_calibration
+from rigsync.cli import sweep as sweep_cli
 from rigsync.depth.evaluate import render_sim, write_pfm
-from rigsync.server import sweep_cli
 from typer.testing import CliRunner
 
 W, H = 376, 240
@@ -335,7 +335,7 @@ def test_sweep_over_a_live_rigs_pairs(tmp_path: Path) -> None:
 
 
 def test_the_live_wait_limit_is_the_services() -> None:
+    from rigsync.cli.sweep import LIVE_WAIT_MAX_S
     from rigsync.server.routes.deps import WAIT_MAX_S
-    from rigsync.server.sweep_cli import LIVE_WAIT_MAX_S
 
     assert LIVE_WAIT_MAX_S == WAIT_MAX_S

@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
-from rigsync.server import udev_cli
-from rigsync.server.cli import app
-from rigsync.server.udev_cli import Rule, UdevSyntaxError, parse_rules, rules_for_group
+from rigsync.cli import udev as udev_cli
+from rigsync.cli.main import app
+from rigsync.cli.udev import Rule, UdevSyntaxError, parse_rules, rules_for_group
 from typer.testing import CliRunner
 
 runner = CliRunner()

@@ -11,22 +11,13 @@ import cv2
 import numpy as np
 import typer
 from rigsync.calibration.formats import atomic_write_bytes, atomic_write_text
-from rigsync.depth.depth import to_millimetres
+from rigsync.depth.depth import disparity_colour, to_millimetres
 from rigsync.depth.obstacles import hint_for
 from rigsync.depth.pipeline import Pipeline, nearest
+from rigsync.rig.config import ConfigError, load_config
 
-from .config import ConfigError, load_config
 from .console import fail, fail_lines, line, print_json
 from .files import pair_or_fail
-
-
-def disparity_colour(disparity: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """JET colour map of the disparity over the searched range, as the source
-    rigs showed it; black where there is no disparity."""
-    scaled = np.clip((np.nan_to_num(disparity, nan=lo) - lo) / max(hi - lo, 1e-6), 0, 1)
-    colour = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_JET)
-    colour[~np.isfinite(disparity)] = 0
-    return colour
 
 
 def _png(path: Path, image: np.ndarray) -> None:

@@ -15,9 +15,9 @@ from fastapi.testclient import TestClient
 from rigsync.calibration.io import save_calibration
 from rigsync.calibration.model import StereoCalibration
 from rigsync.drivers.sim import SimConfig, stereo_geometry
+from rigsync.rig.config import ConfigFile, rig_model
+from rigsync.rig.managed import ManagedRig, detect_in, worker_cores
 from rigsync.server.app import create_app
-from rigsync.server.config import ConfigFile, rig_model
-from rigsync.server.manager import ManagedRig, detect_in, worker_cores
 
 from tests.waiting import wait_until
 
@@ -46,7 +46,7 @@ def test_a_bug_in_a_rig_family_fails_that_rig_not_the_service(monkeypatch) -> No
     """An exception no family should raise (a driver's TypeError, say) at start,
     at the service's start or through POST /rigs, leaves the rig failed with the
     error named, and everything else running."""
-    from rigsync.server import manager as manager_module
+    from rigsync.rig import managed as manager_module
 
     real = manager_module.build_rig
 
@@ -216,7 +216,7 @@ def test_without_autorect_a_turned_camera_is_only_measured(tmp_path) -> None:
 def test_a_failing_watcher_is_counted_shown_and_carries_on(monkeypatch) -> None:
     """An exception in the obstacle thread is logged, counted and shown with
     its time in /rigs/{rig}; the thread goes on and reports again."""
-    from rigsync.server import manager as manager_module
+    from rigsync.rig import managed as manager_module
 
     real = manager_module.detect_in
     calls = {"n": 0}
@@ -243,7 +243,7 @@ def test_a_failing_watcher_is_counted_shown_and_carries_on(monkeypatch) -> None:
 
 
 def test_obstacles_are_clustered_once_per_pair_for_any_number_of_clients(monkeypatch) -> None:
-    from rigsync.server import manager as manager_module
+    from rigsync.rig import managed as manager_module
 
     real = manager_module.detect_in
     clustered: list[int] = []
@@ -300,7 +300,7 @@ def test_results_read_stale_once_the_rig_stops_producing() -> None:
 
 
 def test_stop_names_the_threads_that_did_not_end(monkeypatch) -> None:
-    from rigsync.server import manager as manager_module
+    from rigsync.rig import managed as manager_module
 
     release, entered = threading.Event(), threading.Event()
 

@@ -13,6 +13,7 @@ import pytest
 import typer
 from rigsync.calibration.io import save_calibration
 from rigsync.calibration.model import StereoCalibration
+from rigsync.cli import odometry as odometry_cli
 from rigsync.drivers.sim import SimConfig, stereo_geometry
 from rigsync.drivers.sim.motion import (
     Arc,
@@ -21,7 +22,6 @@ from rigsync.drivers.sim.motion import (
     render_sequence,
     room_around,
 )
-from rigsync.server import odometry_cli
 from typer.testing import CliRunner
 
 W, H = 480, 320

@@ -6,8 +6,8 @@ import itertools
 import json
 
 import pytest
+from rigsync.cli.main import app
 from rigsync.drivers.sim.trigger_board import FakeTriggerBoard
-from rigsync.server.cli import app
 from typer.testing import CliRunner
 
 runner = CliRunner()

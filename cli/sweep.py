@@ -50,7 +50,7 @@ from rigsync.depth.params import error_message, matcher_defaults, uav_roi
 from rigsync.drivers.sim import SimConfig
 
 from .console import fail, line, print_json
-from .depth_cli import check_out_folder
+from .depth import check_out_folder
 from .files import calibration_or_fail, pair_or_fail, read_pair
 
 #: the service's longest ``?wait=true`` (routes.deps.WAIT_MAX_S, kept out of the CLI's imports)

@@ -11,8 +11,8 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+from rigsync.cli.main import app
 from rigsync.drivers import discovery
-from rigsync.server.cli import app
 from typer.testing import CliRunner
 
 from tests.drivers.test_discovery import FakeSysfs, StubBackend
@@ -90,7 +90,7 @@ def test_no_libusb_in_a_fresh_process_is_a_reason_not_a_traceback(tmp_path: Path
     code = (
         "import usb.backend.libusb1 as a, usb.backend.libusb0 as b, usb.backend.openusb as c\n"
         "for m in (a, b, c): m.get_backend = lambda *x, **k: None\n"
-        "from rigsync.server.cli import app\n"
+        "from rigsync.cli.main import app\n"
         "app(['devices', '--json'])\n"
     )
     env = {**os.environ, "RIGSYNC_UEYE_LIB": str(tmp_path / "libueye_api.so")}

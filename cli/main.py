@@ -9,9 +9,14 @@ from typing import Annotated
 
 import typer
 from rigsync.drivers.version import version as _version
+from rigsync.rig.config import ConfigError, ConfigFile, RigConfig, load_config
 
-from . import calibrate_cli, depth_cli, odometry_cli, sweep_cli, trigger_cli, udev_cli
-from .config import ConfigError, ConfigFile, RigConfig, load_config
+from . import calibrate as calibrate_cli
+from . import depth as depth_cli
+from . import odometry as odometry_cli
+from . import sweep as sweep_cli
+from . import trigger as trigger_cli
+from . import udev as udev_cli
 from .console import fail, fail_lines, line, print_json, warn
 
 app = typer.Typer(
@@ -99,8 +104,7 @@ def serve(
     cfg = _load_or_exit(config) if config is not None else None
     check_listen(host, port)  # before any rig starts
     import uvicorn
-
-    from .app import create_app
+    from rigsync.server.app import create_app
 
     level = log_level.lower()
     logging.basicConfig(
@@ -129,7 +133,7 @@ def serve(
     if token.generated:  # once: later starts read it from the file
         line(f"token (changing rigs needs 'Authorization: Bearer <token>'): {token.value}")
         line(f"  kept in {token.path} (mode 0600); RIGSYNC_TOKEN or service.token replace it")
-    from .streams import WS_PROTOCOL
+    from rigsync.server.streams import WS_PROTOCOL
 
     # MJPEG and event streams never end by themselves: give them 5 s at shutdown
     uvicorn.run(

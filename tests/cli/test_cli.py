@@ -20,8 +20,8 @@ import cv2
 import numpy as np
 import pytest
 import typer
-from rigsync.server import depth_cli
-from rigsync.server.cli import app
+from rigsync.cli import depth as depth_cli
+from rigsync.cli.main import app
 from typer.testing import CliRunner
 
 runner = CliRunner()
@@ -331,7 +331,7 @@ def test_a_missing_image_is_one_line_without_opencvs_log(tmp_path: Path, sim_pai
         [
             sys.executable,
             "-m",
-            "rigsync.server.cli",
+            "rigsync.cli.main",
             *depth_args(sim_pair, tmp_path / "out", left=str(missing)),
         ],
         capture_output=True,
@@ -367,7 +367,7 @@ def test_errors_stay_on_one_line_in_a_narrow_terminal_with_a_long_path(
     config.write_text("rigs:\n  - name: a\n    kind: sim\n    matcher: {block_size: 4}\n")
     assert len(str(missing)) > 150 and len(str(config)) > 150
     env = {**os.environ, "COLUMNS": "40"}
-    cli = [sys.executable, "-m", "rigsync.server.cli"]
+    cli = [sys.executable, "-m", "rigsync.cli.main"]
     for args, want in (
         (depth_args(sim_pair, deep / "out", left=str(missing)), f"error: --left {missing}: "),
         (["check-config", str(config)], f"{config}:4: rigs[0].matcher.block_size: must be odd"),
@@ -387,7 +387,7 @@ def test_serve_with_a_bad_token_in_the_environment_says_so_in_one_line(tmp_path:
     }
     from tests.conftest import free_port
 
-    cmd = [sys.executable, "-m", "rigsync.server.cli", "serve", "--port", str(free_port())]
+    cmd = [sys.executable, "-m", "rigsync.cli.main", "serve", "--port", str(free_port())]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=60)
     assert proc.returncode == 2, proc.stderr
     (line,) = proc.stderr.splitlines()

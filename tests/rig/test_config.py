@@ -8,9 +8,9 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from rigsync.cli.main import app
 from rigsync.depth.params import MatcherParams
-from rigsync.server.cli import app
-from rigsync.server.config import ConfigError, load_config, rig_model
+from rigsync.rig.config import ConfigError, load_config, rig_model
 from typer.testing import CliRunner
 
 SimRig = rig_model("sim")
@@ -311,7 +311,7 @@ def test_check_config_cli(tmp_path: Path) -> None:
 def test_check_config_console_script_exit_codes(tmp_path: Path) -> None:
     bad = write(tmp_path, "scan: {range_min: 3, range_max: 1}")
     proc = subprocess.run(
-        [sys.executable, "-m", "rigsync.server.cli", "check-config", str(bad)],
+        [sys.executable, "-m", "rigsync.cli.main", "check-config", str(bad)],
         capture_output=True,
         text=True,
         check=False,
