@@ -104,6 +104,38 @@ class AutorectConfig(BaseModel):
     check_s: Annotated[float, Field(ge=0.5, le=3600.0)] = 10.0  # how often the rows are checked
 
 
+class SinkConfig(BaseModel):
+    """One output of the rig's results (``sinks: [{kind: NAME, ...}]``):
+    ``kind`` names a sink factory (entry-point group ``rigsync.sinks``, or a
+    built-in one: ``udp``); every other key but ``name`` and ``queue_size``
+    goes to the factory as its options, checked by the sink itself."""
+
+    model_config = ConfigDict(extra="allow")
+
+    kind: Annotated[str, Field(min_length=1)]
+    #: how ``GET /rigs/{rig}`` calls it (default: the kind, numbered when repeated)
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$", max_length=64)] | None = None
+    #: results it may fall behind before it loses the oldest
+    queue_size: Annotated[int, Field(ge=1, le=100_000)] = 64
+
+    @field_validator("kind")
+    @classmethod
+    def _installed(cls, v: str) -> str:
+        from .sinks import sink_kinds
+
+        kinds = sink_kinds()
+        if v not in kinds:
+            raise ValueError(
+                f"no sink kind {v!r} is installed (kinds: {', '.join(kinds)}; a package adds one "
+                "with an entry point of group rigsync.sinks)"
+            )
+        return v
+
+    def options(self) -> dict[str, Any]:
+        """What the factory gets: every key but ``kind``, ``name`` and ``queue_size``."""
+        return dict(self.model_extra or {})
+
+
 class _RigBase(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -123,6 +155,7 @@ class _RigBase(BaseModel):
     obstacles: ObstaclesConfig = Field(default_factory=ObstaclesConfig)
     autorect: AutorectConfig | None = None  # off: the row error is only measured
     odometry: OdometryConfig = Field(default_factory=OdometryConfig)
+    sinks: list[SinkConfig] = Field(default_factory=list)
 
     @property
     def image_size(self) -> tuple[int, int]:

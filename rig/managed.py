@@ -16,7 +16,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -29,7 +29,6 @@ from rigsync.depth.obstacles import (
     Obstacle,
     ObstacleParams,
     ObstacleTracker,
-    UdpNotifier,
     hint_for,
     obstacles_from_depth,
 )
@@ -48,31 +47,11 @@ from rigsync.sync.runtime import RigRuntime
 from .config import _RigBase
 from .held_trigger import HeldTrigger
 from .odometry import OdometryWorker
+from .outputs import LatestStore, UdpObstacleSink
+from .result import RigResult
+from .sinks import SinkRunner, open_sinks
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class Latest:
-    """The newest processed pair of a rig."""
-
-    seq: int
-    stamp_ns: int  # wall clock (UNIX epoch) of the trigger pulse
-    result: Result
-    published: float = field(default_factory=time.monotonic)  # monotonic seconds
-
-    def age_s(self) -> float:
-        return time.monotonic() - self.published
-
-    @property
-    def left_raw(self) -> np.ndarray:
-        assert self.result.raw is not None
-        return self.result.raw[0]
-
-    @property
-    def right_raw(self) -> np.ndarray:
-        assert self.result.raw is not None
-        return self.result.raw[1]
 
 
 @dataclass(frozen=True)
@@ -89,7 +68,7 @@ class ObstacleReport:
 
 
 def detect_in(
-    latest: Latest, pipeline: Pipeline, params: ObstacleParams, tracker: ObstacleTracker | None
+    latest: RigResult, pipeline: Pipeline, params: ObstacleParams, tracker: ObstacleTracker | None
 ) -> ObstacleReport:
     """Obstacles in a result's ROI depth, in the rectified left optical frame."""
     r = pipeline.rect
@@ -134,9 +113,14 @@ class ManagedRig:
         self.calibration: StereoCalibration | None = None
         self._calibration_gen = 0
         self._wall_offset_ns = wall_offset_ns
-        self._latest: Latest | None = None
-        self._latest_lock = threading.Lock()
-        self._new_result = threading.Condition(self._latest_lock)
+        self._store = LatestStore()  # what the HTTP routes read
+        #: the service's own sinks (attach()), kept over stops; the config's
+        #: ``sinks:`` are opened at each start and closed at each stop
+        self._attached: list[SinkRunner] = [
+            SinkRunner(self.name, "latest", "latest", self._store, inline=True)
+        ]
+        self.sinks: list[SinkRunner] = []
+        self._obstacle_sinks: list[SinkRunner] = []  # obstacles.udp, with the obstacle thread
         self._latency_ms: deque[float] = deque(maxlen=self.LATENCY_WINDOW)
         self._stage_ms: dict[str, deque[float]] = {}
         self._result_times: deque[float] = deque(maxlen=64)
@@ -198,6 +182,7 @@ class ManagedRig:
                     with contextlib.suppress(Exception):
                         self._parts.release()
                     self._parts = None
+                self._close_sinks()
                 self.error = f"cannot start: {type(exc).__name__}: {exc}"
 
     def _start(self) -> None:
@@ -249,8 +234,16 @@ class ManagedRig:
             ),
         )
         self._stop.clear()
+        # the sinks before the first pair: each gets every result, the settings first
+        self.sinks = open_sinks(
+            self.name,
+            [{**e.options(), **e.model_dump(exclude_none=True)} for e in self.config.sinks],
+        )
+        self._offer_settings()
         self.runtime.start()
         self._started = True
+        if any(r.takes("write_health") for r in (*self._attached, *self.sinks)):
+            self._spawn("sink-health", self._health_step, lambda: 1.0, lowest=False)
         if not panoramic:  # rectification and obstacles need the pair's intrinsics
             self._spawn("rectification", self._check_rectification, self._rectification_wait)
         if self.config.obstacles.enabled and not panoramic:
@@ -324,6 +317,7 @@ class ManagedRig:
                 stuck.append(thread.name)
         if self.runtime is not None:
             stuck += self.runtime.stop() or []
+        stuck += self._close_sinks()
         for name in stuck:
             log.warning("rig %s: thread %s did not end when stopped", self.name, name)
         self.stuck_threads = stuck
@@ -671,10 +665,10 @@ class ManagedRig:
         UDP datagrams, always on; otherwise only while clients ask."""
         params = self.config.obstacles
         tracker = ObstacleTracker(params) if tracked else None
-        notifier = None
+        udp = None
         if tracked and params.udp is not None:
-            host, _, port = params.udp.rpartition(":")
-            notifier = UdpNotifier(host, int(port))
+            udp = SinkRunner(self.name, "udp", "udp", UdpObstacleSink(self.name, params.udp))
+            self._obstacle_sinks = [udp]
         done: list[int | None] = [None]  # the seq last clustered
         pause = [0.0]
 
@@ -695,10 +689,13 @@ class ManagedRig:
             with self._obstacles_new:
                 self.obstacles = report
                 self._obstacles_new.notify_all()
-            if notifier is not None:
-                notifier.send(self.name, latest.stamp_ns, report.obstacles)
+            self._offer("write_obstacles", report)
 
-        close = notifier.close if notifier is not None else None
+        def close() -> None:
+            if udp is not None:
+                self._obstacle_sinks = [r for r in self._obstacle_sinks if r is not udp]
+                udp.close()
+
         if tracked:
             self._spawn("obstacles", step, lambda: 0.0, on_end=close)
         else:
@@ -765,7 +762,7 @@ class ManagedRig:
         priority it held the pipeline up long enough to drop pairs, so this
         thread runs at the lowest priority and takes only idle time."""
         auto = self.config.autorect
-        latest, pipeline = self._latest, self.pipeline
+        latest, pipeline = self.latest, self.pipeline
         if latest is None or pipeline is None:
             self._next_check_s = 1.0
             return
@@ -854,50 +851,131 @@ class ManagedRig:
         )
 
     def _publish(self, pair: StereoPair, result: Result) -> None:
-        """Runs in trigger order."""
-        latest = Latest(pair.seq, result.stamp_ns, result)
+        """Runs in trigger order: the result goes to every sink (the newest-result
+        store first, so a reader woken by another sink finds it there)."""
+        latest = RigResult(
+            pair.seq,
+            result.stamp_ns,
+            result,
+            rig=self.name,
+            calibration=None if self._panoramic else self.calibration,
+            obstacle_report=self.obstacles,
+            pair=pair,
+        )
         self._latency_ms.append((now_ns() - pair.stamp_ns) / 1e6)
         for stage, ms in result.timings_ms.items():
             self._stage_ms.setdefault(stage, deque(maxlen=self.LATENCY_WINDOW)).append(ms)
         self._result_times.append(time.monotonic())
-        with self._new_result:
-            self._latest = latest
-            self._new_result.notify_all()
+        for runner in (*self._attached, *self.sinks):
+            runner.offer("write", latest)
         odometry = self.odometry
         if odometry is not None:
             odometry.offer(latest)  # a reference into a one-slot mailbox: never waits
         for observe in self.on_publish:
             observe(self, pair, result)
 
+    # -- sinks ------------------------------------------------------------------------
+    def attach(self, name: str, sink: Any) -> SinkRunner:
+        """Give ``sink`` every result of this rig from now on, over stops and
+        starts, on the publishing thread: for the service's own sinks, whose
+        ``write`` only swaps or queues a reference (the WebSocket hub)."""
+        runner = SinkRunner(self.name, name, name, sink, inline=True)
+        self._attached = [*self._attached, runner]
+        return runner
+
+    def _offer(self, method: str, payload: Any) -> None:
+        for runner in (*self._attached, *self.sinks, *self._obstacle_sinks):
+            runner.offer(method, payload)
+
+    def _offer_settings(self) -> None:
+        """The settings in force, to the sinks that take them."""
+        if not any(r.takes("write_settings") for r in (*self._attached, *self.sinks)):
+            return
+        try:
+            settings = self.settings()
+        except DeviceError as exc:  # a camera that went away: its settings come with the next
+            log.warning("rig %s: settings not read for the sinks: %s", self.name, exc)
+            return
+        self._offer("write_settings", settings)
+
+    def settings(self) -> dict[str, Any]:
+        """The settings in force: cameras, trigger, matcher, ROI, scan and the
+        calibration's source, as a recording keeps them."""
+        cfg = self.config
+        calib = self.calibration
+        return {
+            "rig": self.name,
+            "kind": cfg.kind,
+            "at_ns": time.time_ns(),
+            "cameras": self.camera_settings(),
+            "trigger": self.trigger_settings(),
+            "matcher": cfg.matcher.model_dump(mode="json"),
+            "roi": list(cfg.roi) if cfg.roi is not None else None,
+            "scan": cfg.scan.model_dump(mode="json"),
+            "calibration": (
+                str(cfg.calibration or calib.meta.get("source", "")) if calib is not None else None
+            ),
+        }
+
+    def health(self) -> dict[str, Any]:
+        """A health snapshot: state, reason, rates, latency and the runtime's books."""
+        runtime = self.runtime
+        return {
+            "rig": self.name,
+            "at_ns": time.time_ns(),
+            "state": self.state,
+            "reason": self.reason,
+            "fps": self.output_fps(),
+            "latency_ms": self.latency_summary(),
+            "runtime": runtime.snapshot() if runtime is not None else None,
+        }
+
+    def _health_step(self) -> None:
+        self._offer("write_health", self.health())
+
+    def sink_status(self) -> list[dict[str, Any]]:
+        """Every sink's books (name, kind, written, dropped, errors, last error)."""
+        return [r.status() for r in (*self._attached, *self.sinks, *self._obstacle_sinks)]
+
+    def _close_sinks(self) -> list[str]:
+        """Close the config's sinks once the runtime stopped publishing; the
+        names of those that did not close in time."""
+        sinks, self.sinks = self.sinks, []
+        deadline = time.monotonic() + self.JOIN_S
+        return [
+            f"sink-{r.name}"
+            for r in sinks
+            if not r.close(timeout=max(0.1, deadline - time.monotonic()))
+        ]
+
+    def close(self) -> None:
+        """Stop the rig and close the service's sinks too: the rig is done."""
+        self.stop()
+        for runner in self._attached:
+            runner.close()
+
     # -- readers ------------------------------------------------------------------------
     @property
-    def latest(self) -> Latest | None:
-        return self._latest
+    def latest(self) -> RigResult | None:
+        return self._store.latest
 
-    def wait_result(self, after_seq: int | None, timeout: float) -> Latest | None:
+    def wait_result(self, after_seq: int | None, timeout: float) -> RigResult | None:
         """The newest result later than ``after_seq``, waiting up to ``timeout``."""
-        with self._new_result:
-            self._new_result.wait_for(
-                lambda: (
-                    self._latest is not None and (after_seq is None or self._latest.seq > after_seq)
-                ),
-                timeout=timeout,
-            )
-            return self._latest
+        return self._store.wait(after_seq, timeout)
 
     def stale_after_s(self) -> float:
         """A result older than this should have been replaced: the runtime's
         stall limit, after which the rig itself reads degraded."""
         return RigRuntime.STALL_S
 
-    def is_stale(self, latest: Latest) -> bool:
+    def is_stale(self, latest: RigResult) -> bool:
         return latest.age_s() > self.stale_after_s()
 
     @property
     def blind(self) -> str | None:
         """Why the newest pair carries no information (covered or blinded
         camera, uniform scene), or None."""
-        latest = self._latest
+        latest = self.latest
         return latest.result.blind if latest is not None else None
 
     @property
@@ -920,7 +998,12 @@ class ManagedRig:
         if self.blind is not None:
             reasons.append(f"no information in the newest pair: {self.blind}")
         reasons += [f"thread {name} has ended" for name in self._ended_threads()]
+        reasons += [f"sink {n}: {e}" for n, e in self._failed_sinks()]
         return "; ".join(reasons) or None
+
+    def _failed_sinks(self) -> list[tuple[str, str]]:
+        """The config's sinks that could not be built (name, why)."""
+        return [(r.name, r.last_error or "") for r in self.sinks if r.sink is None]
 
     @property
     def state(self) -> str:
@@ -929,7 +1012,9 @@ class ManagedRig:
         if self.runtime is None:
             return "stopped"
         state = self.runtime.state.value
-        if state == "running" and (self.blind is not None or self._ended_threads()):
+        if state == "running" and (
+            self.blind is not None or self._ended_threads() or self._failed_sinks()
+        ):
             return "degraded"
         return state
 

@@ -71,7 +71,7 @@ class RigManager:
         with self._lock:
             rig = self.rigs[name]
             self.rigs = {k: v for k, v in self.rigs.items() if k != name}
-        rig.stop()
+        rig.close()
         for hook in self.on_removed:
             hook(name)
         log.info("rig %s: removed", name)

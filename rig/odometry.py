@@ -40,7 +40,7 @@ from rigsync.depth.odometry import OdometryResult, StereoOdometry
 
 if TYPE_CHECKING:
     from .config import OdometryConfig
-    from .manager import Latest
+    from .manager import RigResult
 
 log = logging.getLogger(__name__)
 
@@ -136,7 +136,7 @@ class OdometryWorker:
         self.rig = rig
         self.config = config
         self._lock = threading.Condition()
-        self._pending: Latest | None = None
+        self._pending: RigResult | None = None
         self._odometry: StereoOdometry | None = None
         self._calibration: StereoCalibration | None = None
         self._rotation: np.ndarray | None = None
@@ -159,7 +159,7 @@ class OdometryWorker:
         self.on_pose: list[Callable[[OdometryPose], None]] = []
 
     # -- the rig's publishing thread --------------------------------------------------------
-    def offer(self, latest: Latest) -> None:
+    def offer(self, latest: RigResult) -> None:
         """Quick and non-blocking: the newest pair into the mailbox."""
         with self._lock:
             self.offered += 1

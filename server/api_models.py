@@ -93,6 +93,21 @@ class Health(BaseModel):
     rigs: dict[str, str]
 
 
+class SinkStatus(BaseModel):
+    """One sink's books (docs/plugins.md)."""
+
+    name: str
+    kind: str
+    offered: int = Field(description="results handed to the sink")
+    written: int = Field(description="results its write() took without raising")
+    dropped: int = Field(description="results lost from its full queue (a slow sink)")
+    queued: int = Field(description="items waiting on its queue")
+    errors: int = Field(description="calls of write(), write_*() or close() that raised")
+    last_error: str | None = Field(description="the method, exception class and message")
+    last_error_at: float | None = Field(description="when (UNIX seconds)")
+    closed: bool
+
+
 class RigDetail(RigSummary):
     image_size: tuple[int, int]
     roi: tuple[int, int, int, int] | None
@@ -115,6 +130,10 @@ class RigDetail(RigSummary):
     odometry: dict[str, object] = Field(
         description="visual odometry (the odometry: block): pairs offered, processed, skipped "
         'and thinned, resets, last ms per pair; {"enabled": false} where it is off'
+    )
+    sinks: list[SinkStatus] = Field(
+        description="every output of the rig's results: the service's own (latest, websocket, "
+        "http-waiters) and the config's sinks: block"
     )
 
 

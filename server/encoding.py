@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 from rigsync.depth.depth import disparity_colour, to_millimetres
 from rigsync.depth.pipeline import Result
-from rigsync.rig.managed import Latest
+from rigsync.rig.managed import RigResult
 
 log = logging.getLogger(__name__)
 
@@ -124,7 +124,7 @@ class EncodeCache:
         self.shared = 0  # requests answered by an encoding started for another
 
     def future(
-        self, rig: str, latest: Latest, what: str, params: Hashable, encode: Encoder
+        self, rig: str, latest: RigResult, what: str, params: Hashable, encode: Encoder
     ) -> Future[bytes]:
         """The encoding of ``what`` with ``params`` for ``latest``: the one
         already made or being made, else a new one started in the pool."""
@@ -154,7 +154,7 @@ class EncodeCache:
         return fut
 
     async def get(
-        self, rig: str, latest: Latest, what: str, params: Hashable, encode: Encoder
+        self, rig: str, latest: RigResult, what: str, params: Hashable, encode: Encoder
     ) -> bytes:
         """``future()`` awaited; a client that goes away cancels only its own
         wait, never the encoding others wait for."""
@@ -164,7 +164,7 @@ class EncodeCache:
     async def view(
         self,
         rig: str,
-        latest: Latest,
+        latest: RigResult,
         view: str,
         fmt: str,
         quality: int = 90,
@@ -317,7 +317,7 @@ def disparity_image(result: Result, min_disparity: int, fmt: str, quality: int) 
 VIEWS = ("left", "right", "pair", "rectified")
 
 
-def view_image(latest: Latest, view: str, rectified: bool = False) -> np.ndarray:
+def view_image(latest: RigResult, view: str, rectified: bool = False) -> np.ndarray:
     """One view of the pair; ``pair`` both side by side; ``rectified`` both
     rectified side by side (``rectified=True`` rectifies the others too)."""
     if view == "rectified" or rectified:

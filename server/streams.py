@@ -29,10 +29,8 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from rigsync.depth.pipeline import Result
-from rigsync.rig.managed import Latest, ManagedRig
+from rigsync.rig.managed import ManagedRig, RigResult
 from rigsync.rig.manager import RigManager
-from rigsync.sync.pairing import StereoPair
 
 log = logging.getLogger(__name__)
 
@@ -59,13 +57,13 @@ class Subscriber:
     #: wants no pairs now (a WebSocket client of the health topic alone): nothing is
     #: queued for it, so nothing it never asked for counts as lost
     paused: bool = False
-    _queue: deque[Latest] = field(default_factory=deque)
+    _queue: deque[RigResult] = field(default_factory=deque)
     _ready: asyncio.Event = field(default_factory=asyncio.Event)
 
     def pending(self) -> int:
         return len(self._queue)
 
-    async def get(self, lock: threading.Lock) -> Latest:
+    async def get(self, lock: threading.Lock) -> RigResult:
         """The oldest pending result, waiting for one."""
         while True:
             with lock:
@@ -89,14 +87,14 @@ class RigStream:
         self.dropped_total = 0  # over every client this rig ever had
         self.delivered_total = 0
         self._cache: OrderedDict[tuple[object, ...], asyncio.Future[Any]] = OrderedDict()
-        rig.on_publish.append(self._on_publish)
+        rig.attach("websocket", self)
 
-    # -- the rig's publishing thread ----------------------------------------------
-    def _on_publish(self, rig: ManagedRig, pair: StereoPair, result: Result) -> None:
+    # -- the rig's publishing thread (this hub is an inline sink of the rig) ----------
+    def close(self) -> None:
+        """The rig is gone: nothing more comes (clients end on their own)."""
+
+    def write(self, latest: RigResult) -> None:
         """Quick and non-blocking: references onto bounded queues, one wake-up."""
-        latest = rig.latest
-        if latest is None or latest.result is not result:
-            return  # another publish overtook this one: the newest is queued then
         with self._lock:
             if not self._subs:
                 return
@@ -168,7 +166,7 @@ class RigStream:
             sub.every = every
             sub.offered = 0
 
-    async def get(self, sub: Subscriber) -> Latest:
+    async def get(self, sub: Subscriber) -> RigResult:
         latest = await sub.get(self._lock)
         sub.delivered += 1
         self.delivered_total += 1

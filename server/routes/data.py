@@ -19,7 +19,7 @@ from fastapi import APIRouter, HTTPException, Path, Query
 from fastapi.responses import Response
 from pydantic import BaseModel, Field
 from rigsync.depth.panoramic import PanoramicPipeline
-from rigsync.rig.managed import Latest, ManagedRig, ObstacleReport
+from rigsync.rig.managed import ManagedRig, ObstacleReport, RigResult
 from rigsync.rig.odometry import OdometryPose, OdometryWorker
 
 from ..api_models import ObstaclesLatest, Scans
@@ -64,7 +64,7 @@ def stamp(stamp_ns: int) -> dict[str, int]:
     return {"sec": sec, "nanosec": nsec}
 
 
-def provenance(latest: Latest, rig: ManagedRig) -> dict[str, object]:
+def provenance(latest: RigResult, rig: ManagedRig) -> dict[str, object]:
     return {
         "seq": latest.seq,
         "stamp": stamp(latest.stamp_ns),
@@ -76,7 +76,7 @@ def provenance(latest: Latest, rig: ManagedRig) -> dict[str, object]:
 async def encoded(
     cache: EncodeCache,
     rig: ManagedRig,
-    latest: Latest,
+    latest: RigResult,
     what: str,
     params: tuple[object, ...],
     encode: object,

@@ -22,10 +22,8 @@ import numpy as np
 from fastapi import Depends, HTTPException, Path, Query, Request
 from fastapi.responses import Response
 from pydantic import BaseModel, Field
-from rigsync.depth.pipeline import Result
-from rigsync.rig.managed import Latest, ManagedRig
+from rigsync.rig.managed import ManagedRig, RigResult
 from rigsync.rig.manager import RigManager
-from rigsync.sync.pairing import StereoPair
 
 from ..auth import shown
 from ..encoding import EncodeCache, tune_malloc
@@ -122,7 +120,7 @@ async def get_rig(
 RigDep = Annotated[ManagedRig, Depends(get_rig)]
 
 
-async def need_latest(rig: RigDep) -> Latest:
+async def need_latest(rig: RigDep) -> RigResult:
     """The rig's newest result, or 503 (retry shortly) while it has none."""
     latest = rig.latest
     if latest is None:
@@ -134,10 +132,10 @@ async def need_latest(rig: RigDep) -> Latest:
     return latest
 
 
-LatestDep = Annotated[Latest, Depends(need_latest)]
+LatestDep = Annotated[RigResult, Depends(need_latest)]
 
 
-def pair_headers(latest: Latest, rig: ManagedRig) -> dict[str, str]:
+def pair_headers(latest: RigResult, rig: ManagedRig) -> dict[str, str]:
     """The trigger sequence and stamp of the pair, and how old it is."""
     return {
         "X-Rigsync-Seq": str(latest.seq),
@@ -148,7 +146,7 @@ def pair_headers(latest: Latest, rig: ManagedRig) -> dict[str, str]:
     }
 
 
-def png(image: np.ndarray, latest: Latest, rig: ManagedRig) -> Response:
+def png(image: np.ndarray, latest: RigResult, rig: ManagedRig) -> Response:
     ok, buf = cv2.imencode(".png", image)
     if not ok:
         raise HTTPException(500, "PNG encoding failed")
@@ -180,16 +178,17 @@ EncoderDep = Annotated[EncodeCache, Depends(get_encoder)]
 class NewResults:
     """Wakes event-loop waiters when a rig publishes a result.
 
-    Hooks each rig's ``on_publish`` once; the hook only schedules wake-ups
-    on the waiters' loops (``call_soon_threadsafe``), so the rig's publishing
-    thread never waits for a client."""
+    An inline sink of each rig it is asked about (attached once); its
+    ``write`` only schedules wake-ups on the waiters' loops
+    (``call_soon_threadsafe``), so the rig's publishing thread never waits
+    for a client."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._waiters: dict[int, list[tuple[asyncio.AbstractEventLoop, asyncio.Future[None]]]] = {}
         self._hooked: set[int] = set()
 
-    def _published(self, rig: ManagedRig, pair: StereoPair, result: Result) -> None:
+    def _published(self, rig: ManagedRig) -> None:
         with self._lock:
             waiters = self._waiters.pop(id(rig), [])
         for loop, fut in waiters:
@@ -197,8 +196,8 @@ class NewResults:
                 loop.call_soon_threadsafe(_wake, fut)
 
     async def wait(
-        self, rig: ManagedRig, wanted: Callable[[Latest | None], bool], timeout_s: float
-    ) -> Latest | None:
+        self, rig: ManagedRig, wanted: Callable[[RigResult | None], bool], timeout_s: float
+    ) -> RigResult | None:
         """The rig's newest result once ``wanted`` says yes, or None after
         ``timeout_s``."""
         loop = asyncio.get_running_loop()
@@ -206,7 +205,7 @@ class NewResults:
         with self._lock:
             if id(rig) not in self._hooked:
                 self._hooked.add(id(rig))
-                rig.on_publish.append(self._published)
+                rig.attach("http-waiters", _Waker(self, rig))
         while True:
             fut: asyncio.Future[None] = loop.create_future()
             with self._lock:  # registered before looking, so no publish is missed
@@ -219,6 +218,19 @@ class NewResults:
                 return None
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(fut, remaining)
+
+
+class _Waker:
+    """The sink through which a rig wakes the waiters of :class:`NewResults`."""
+
+    def __init__(self, waiters: NewResults, rig: ManagedRig) -> None:
+        self._waiters, self._rig = waiters, rig
+
+    def write(self, result: RigResult) -> None:
+        self._waiters._published(self._rig)
+
+    def close(self) -> None:
+        """Nothing to release."""
 
 
 def _wake(fut: asyncio.Future[None]) -> None:
@@ -259,7 +271,7 @@ async def chosen_latest(
     wait: WaitQuery = False,
     after: AfterQuery = None,
     timeout_s: TimeoutQuery = WAIT_DEFAULT_S,
-) -> Latest:
+) -> RigResult:
     """The newest result, or with ``wait=true`` the next new one: 503 while
     there is none (or the rig does not run), 504 when none came in time."""
     if not wait:
@@ -270,7 +282,7 @@ async def chosen_latest(
         )
     seen = rig.latest
     if after is not None:
-        wanted: Callable[[Latest | None], bool] = lambda x: x is not None and x.seq > after  # noqa: E731
+        wanted: Callable[[RigResult | None], bool] = lambda x: x is not None and x.seq > after  # noqa: E731
     else:
         wanted = lambda x: x is not None and x is not seen  # noqa: E731
     latest = await results.wait(rig, wanted, timeout_s)
@@ -286,7 +298,7 @@ async def chosen_latest(
     return latest
 
 
-ChosenLatestDep = Annotated[Latest, Depends(chosen_latest)]
+ChosenLatestDep = Annotated[RigResult, Depends(chosen_latest)]
 
 ERRORS = errors(404, 422, 503, 504)
 """What a route answering a rig's newest result may refuse with."""

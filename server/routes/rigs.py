@@ -69,4 +69,5 @@ def rig_detail(rig: RigDep) -> dict[str, object]:
         ),
         "autorect": rig.autorect_status(),
         "odometry": rig.odometry_status(),
+        "sinks": rig.sink_status(),
     }

@@ -32,7 +32,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Path, Query, Request, WebSocket
 from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel, Field
-from rigsync.rig.managed import Latest, ManagedRig
+from rigsync.rig.managed import ManagedRig, RigResult
 from rigsync.rig.manager import RigManager
 from rigsync.rig.odometry import OdometryPose
 from starlette.websockets import WebSocketDisconnect, WebSocketState
@@ -78,7 +78,7 @@ def stamp_dict(stamp_ns: int) -> dict[str, int]:
 
 # -- images -----------------------------------------------------------------------------
 async def jpeg(
-    cache: EncodeCache, rig: ManagedRig, latest: Latest, view: str, quality: int
+    cache: EncodeCache, rig: ManagedRig, latest: RigResult, view: str, quality: int
 ) -> bytes:
     """The JPEG of ``view``, made by the app's encode-once cache under the same
     key as ``GET /images/{view}/latest?format=jpeg`` (or ``/disparity/latest``):
@@ -113,7 +113,7 @@ def still_there(manager: RigManager, rig: ManagedRig) -> bool:
 
 async def next_result(
     stream: RigStream, sub: Subscriber, manager: RigManager, timeout_s: float = RIG_CHECK_S
-) -> Latest | None:
+) -> RigResult | None:
     """The client's next result; None when none came within ``timeout_s``;
     raises :class:`LookupError` once the rig has been removed."""
     try:
@@ -182,7 +182,7 @@ async def mjpeg(
 
 
 # -- JSON documents, once per result (or per half second for health) ----------------------
-async def scans_json(cache: EncodeCache, rig: ManagedRig, latest: Latest) -> str:
+async def scans_json(cache: EncodeCache, rig: ManagedRig, latest: RigResult) -> str:
     """The body of ``GET /rigs/{rig}/scans/latest`` for ``latest``: its scans
     encoded once per pair by the app's cache, the provenance per message."""
     return bytes((await scans_route(rig, latest, cache)).body).decode()
@@ -410,7 +410,7 @@ class Session:
             if latest is not None:
                 await self.send_pair(latest)
 
-    async def send_pair(self, latest: Latest) -> None:
+    async def send_pair(self, latest: RigResult) -> None:
         dropped = self.sub.dropped
         if "scans" in self.topics:
             body = await scans_json(self.cache, self.stream.rig, latest)

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from fastapi import FastAPI
 from rigsync.drivers.sim import code
-from rigsync.rig.managed import Latest
+from rigsync.rig.managed import RigResult
 from rigsync.server.app import create_app
 from rigsync.server.encoding import EncodeCache, ply_bytes
 
@@ -37,8 +37,8 @@ ROI_TOP, ROI_BOTTOM = 120, 360  # the UAV rig's band of rows: no depth outside i
 # -- the cache on its own ------------------------------------------------------------------------
 
 
-def latest(seq: int, published: float | None = None) -> Latest:
-    return Latest(seq, 0, None, published if published is not None else float(seq))  # type: ignore[arg-type]
+def latest(seq: int, published: float | None = None) -> RigResult:
+    return RigResult(seq, 0, None, published if published is not None else float(seq))  # type: ignore[arg-type]
 
 
 def test_concurrent_requests_for_one_key_run_one_encoder() -> None:
