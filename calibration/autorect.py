@@ -63,10 +63,10 @@ def match_features(
     """Feature matches between two views, kept only if they pass Lowe's ratio
     test and fit one fundamental matrix."""
     if detector == "sift":
-        det = cv2.SIFT_create(nfeatures=max_features)
+        det = cv2.SIFT.create(nfeatures=max_features)
         norm = cv2.NORM_L2
     else:
-        det = cv2.ORB_create(nfeatures=max_features, scaleFactor=1.2, nlevels=8, fastThreshold=10)
+        det = cv2.ORB.create(nfeatures=max_features, scaleFactor=1.2, nlevels=8, fastThreshold=10)
         norm = cv2.NORM_HAMMING
     kl, dl = det.detectAndCompute(left, None)
     kr, dr = det.detectAndCompute(right, None)

@@ -9,11 +9,18 @@ right ``P2`` with ``P2[0, 3] = -f·B``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import cv2
 import numpy as np
+
+
+def _rect(r: Sequence[int]) -> tuple[int, int, int, int]:
+    """An OpenCV ``Rect`` (typed a sequence) as the (x, y, w, h) it is."""
+    x, y, w, h = r
+    return x, y, w, h
 
 
 @dataclass(frozen=True)
@@ -128,4 +135,4 @@ class StereoCalibration:
             flags=cv2.CALIB_ZERO_DISPARITY,
             alpha=alpha,
         )
-        return Rectification(self.image_size, R1, R2, P1, P2, Q, tuple(roi1), tuple(roi2))
+        return Rectification(self.image_size, R1, R2, P1, P2, Q, _rect(roi1), _rect(roi2))

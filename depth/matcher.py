@@ -42,7 +42,7 @@ def create_matcher(p: MatcherParams, *, speckle: bool = True) -> cv2.StereoMatch
     """The OpenCV matcher for ``p``; ``speckle=False`` leaves speckle filtering
     to the caller (strips are filtered together, once merged)."""
     if p.algorithm == "bm":
-        bm = cv2.StereoBM_create(numDisparities=p.num_disparities, blockSize=p.block_size)
+        bm = cv2.StereoBM.create(numDisparities=p.num_disparities, blockSize=p.block_size)
         bm.setMinDisparity(p.min_disparity)
         bm.setPreFilterType(
             cv2.StereoBM_PREFILTER_XSOBEL
@@ -57,7 +57,7 @@ def create_matcher(p: MatcherParams, *, speckle: bool = True) -> cv2.StereoMatch
         bm.setSpeckleRange(p.speckle_range)
         bm.setDisp12MaxDiff(p.disp12_max_diff)
         return bm
-    return cv2.StereoSGBM_create(
+    return cv2.StereoSGBM.create(
         minDisparity=p.min_disparity,
         numDisparities=p.num_disparities,
         blockSize=p.block_size,

@@ -61,10 +61,10 @@ class FeatureMatcher:
         self.params = params
         self.Q = np.asarray(Q, dtype=np.float64)
         if params.features == "orb":
-            self._detector = cv2.ORB_create(nfeatures=params.n_features, fastThreshold=10)
+            self._detector = cv2.ORB.create(nfeatures=params.n_features, fastThreshold=10)
             self._norm = cv2.NORM_HAMMING
         else:
-            self._detector = cv2.SIFT_create(nfeatures=params.n_features)
+            self._detector = cv2.SIFT.create(nfeatures=params.n_features)
             self._norm = cv2.NORM_L2
         self._matcher = cv2.BFMatcher(self._norm)
 

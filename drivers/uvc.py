@@ -327,7 +327,7 @@ class UVCCamera(CameraBase):
         and rates a format has), then read back what the source gives."""
         req = self.requested
         if "fourcc" in req:
-            cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*req["fourcc"]))
+            cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*req["fourcc"]))
         for key, prop in (
             ("width", cv2.CAP_PROP_FRAME_WIDTH),
             ("height", cv2.CAP_PROP_FRAME_HEIGHT),

@@ -392,6 +392,7 @@ class ManagedRig:
             raise ValueError(
                 f"block: expected matcher, roi, scan, obstacles or odometry, got {block!r}"
             )
+        self._offer_settings()
 
     @property
     def trigger(self) -> HeldTrigger | None:
@@ -516,6 +517,7 @@ class ManagedRig:
             if side == "both":
                 self.config = config
             log.info("rig %s: camera settings %s on %s", self.name, values, side)
+            self._offer_settings()
 
     def trigger_settings(self) -> dict[str, Any]:
         """The trigger's rate, pulse width and whether it pulses (the config's
@@ -580,6 +582,7 @@ class ManagedRig:
                 trig.release()
             self.config = config
             log.info("rig %s: trigger settings %s", self.name, values)
+            self._offer_settings()
 
     @staticmethod
     def _set_width(trigger: Any, width_us: float) -> None:
@@ -830,6 +833,7 @@ class ManagedRig:
                 self._calibration_gen += 1
             if self.runtime is None or not self._started:
                 return  # the next start builds its pipelines with it
+            self._offer_settings()
             old, self.pipeline = self.pipeline, self._make_pipeline()
             if old is not None:
                 old.close()
@@ -939,8 +943,9 @@ class ManagedRig:
 
     def _close_sinks(self) -> list[str]:
         """Close the config's sinks once the runtime stopped publishing; the
-        names of those that did not close in time."""
-        sinks, self.sinks = self.sinks, []
+        names of those that did not close in time. Their books stay listed
+        until the next start opens new ones."""
+        sinks = self.sinks
         deadline = time.monotonic() + self.JOIN_S
         return [
             f"sink-{r.name}"

@@ -259,11 +259,14 @@ class FakeTriggerBoard:
             out = self._outbox[0][0] if self._outbox else None
             if self._banner_due is not None:
                 return int(max(0.0, self._banner_due - time.monotonic()) * 1000)
-            if not s.running and out is None:
+            if s.running:
+                due = self.host_ns_at(s.next_pulse_dev_us)
+                if out is not None:
+                    due = min(due, out)
+            elif out is not None:
+                due = out
+            else:
                 return 20
-            due = self.host_ns_at(s.next_pulse_dev_us) if s.running else out
-            if out is not None:
-                due = min(due, out)
         return int(max(0, due - time.monotonic_ns()) / 1e6)
 
     def _tick(self, master: int) -> None:

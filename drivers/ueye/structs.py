@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import ctypes
 from ctypes import c_char, c_int32, c_uint8, c_uint16, c_uint32, c_uint64
+from typing import Any
 
 HIDS = c_uint32
 
@@ -83,7 +84,10 @@ class UEYETIME(_Struct):
     ]
 
 
-_IMAGE_INFO_HEAD = [
+#: ``_fields_`` entries: a name and a ctypes type (scalar, array or structure)
+_IMAGE_INFO_HEAD: list[
+    tuple[str, type[ctypes._SimpleCData[Any] | ctypes.Array[Any] | ctypes.Structure]]
+] = [
     ("dwFlags", c_uint32),
     ("byReserved1", c_uint8 * 4),
     ("u64TimestampDevice", c_uint64),  # 0.1 us ticks
