@@ -40,7 +40,7 @@ from rigsync.calibration.range_curve import fit_range_curve
 from rigsync.depth.cloud import cluster_depth_adaptive, flat_cloud
 from rigsync.depth.matcher import Matcher, create_matcher
 from rigsync.depth.panoramic import PanoramicPipeline, rotate_in
-from rigsync.depth.params import MatcherParams, matcher_defaults
+from rigsync.depth.params import MatcherParams, matcher_preset
 from rigsync.depth.pipeline import Pipeline
 from rigsync.drivers.sim import (
     EquirectCamera,
@@ -53,9 +53,9 @@ from rigsync.drivers.sim import (
 from rigsync.rig.config import rig_model
 from rigsync.rig.managed import ManagedRig
 
-UAV_MATCHER = matcher_defaults("ueye_pair")
-ZED_MATCHER = matcher_defaults("zed")
-PANORAMIC_MATCHER = matcher_defaults("panoramic_pair")
+UAV_MATCHER = matcher_preset("uav")
+ZED_MATCHER = matcher_preset("zed")
+PANORAMIC_MATCHER = matcher_preset("panoramic")
 # the texture and blindness checks off (depth.texture)
 NO_TEXTURE_CHECKS = {"min_contrast": 0.0, "blind_contrast": 0.0, "blind_valid_fraction": 0.0}
 

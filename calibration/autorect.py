@@ -63,7 +63,7 @@ def match_features(
     """Feature matches between two views, kept only if they pass Lowe's ratio
     test and fit one fundamental matrix."""
     if detector == "sift":
-        det = cv2.SIFT.create(nfeatures=max_features)
+        det: cv2.Feature2D = cv2.SIFT.create(nfeatures=max_features)
         norm = cv2.NORM_L2
     else:
         det = cv2.ORB.create(nfeatures=max_features, scaleFactor=1.2, nlevels=8, fastThreshold=10)
@@ -77,8 +77,8 @@ def match_features(
     good = [m for m, *rest in pairs if rest and m.distance < ratio * rest[0].distance]
     if len(good) < 8:
         return Matches(empty, empty, len(good))
-    pl = np.float32([kl[m.queryIdx].pt for m in good])
-    pr = np.float32([kr[m.trainIdx].pt for m in good])
+    pl = np.array([kl[m.queryIdx].pt for m in good], dtype=np.float32)
+    pr = np.array([kr[m.trainIdx].pt for m in good], dtype=np.float32)
     _, mask = cv2.findFundamentalMat(pl, pr, cv2.FM_RANSAC, ransac_px, 0.999)
     if mask is None:
         return Matches(empty, empty, len(good))

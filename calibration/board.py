@@ -169,6 +169,13 @@ _NO_MEASURE = 9999.0
 _MAGNIFY = (2, 4)
 
 
+def _sharpness(gray: np.ndarray, board: BoardSpec, pts: np.ndarray) -> float:
+    """The mean edge width estimateChessboardSharpness measures: the first value
+    of the Scalar it answers (a 4-tuple; the stubs allow a bare float too)."""
+    scalar = cv2.estimateChessboardSharpness(gray, board.size, pts)[0]
+    return float(scalar if isinstance(scalar, float) else scalar[0])
+
+
 def edge_width(gray: np.ndarray, corners: np.ndarray, board: BoardSpec) -> float | None:
     """Mean width (px of ``gray``) of the board's edges, or None if not measurable.
 
@@ -179,14 +186,14 @@ def edge_width(gray: np.ndarray, corners: np.ndarray, board: BoardSpec) -> float
     own at the original scale) and the width measured there, in original pixels.
     """
     pts = corners.reshape(-1, 1, 2).astype(np.float32)
-    width = float(cv2.estimateChessboardSharpness(gray, board.size, pts)[0][0])
+    width = _sharpness(gray, board, pts)
     if np.isfinite(width) and width < _NO_MEASURE:
         return width
     for k in _MAGNIFY:
         big = cv2.resize(gray, None, fx=k, fy=k, interpolation=cv2.INTER_CUBIC)
         # pixel centres: original x maps to k x + (k - 1) / 2
         scaled = (pts * k + (k - 1) / 2).astype(np.float32)
-        width = float(cv2.estimateChessboardSharpness(big, board.size, scaled)[0][0])
+        width = _sharpness(big, board, scaled)
         if np.isfinite(width) and width < _NO_MEASURE:
             return width / k
     return None

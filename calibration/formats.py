@@ -836,10 +836,10 @@ def read_zed_conf(path: PathLike, resolution: str | int | tuple[int, int]) -> St
     for side in ("LEFT", "RIGHT"):
         sect = f"{side}_CAM_{res}"
         fx, fy, cx, cy = (number(sect, k) for k in ("fx", "fy", "cx", "cy"))
-        for key, f in (("fx", fx), ("fy", fy)):
-            if f <= 0:
+        for key, focal in (("fx", fx), ("fy", fy)):
+            if focal <= 0:
                 raise CalibrationFileError(
-                    path, f"{sect}.{key}", f"expected a positive focal length, got {f}"
+                    path, f"{sect}.{key}", f"expected a positive focal length, got {focal}"
                 )
         k1, k2 = number(sect, "k1"), number(sect, "k2")
         p1, p2, k3 = (number(sect, k, 0.0) for k in ("p1", "p2", "k3"))

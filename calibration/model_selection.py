@@ -131,7 +131,8 @@ def fit(
     flags = candidate.flags | cv2.CALIB_USE_INTRINSIC_GUESS
     if candidate.same_focal:
         flags |= cv2.CALIB_SAME_FOCAL_LENGTH
-    rms, K1, D1, K2, D2, R, T, _E, _F, _rv, _tv, per_view = cv2.stereoCalibrateExtended(
+    # R, T: None (outputs), which the binding takes and the stubs do not allow
+    rms, K1, D1, K2, D2, R, T, _E, _F, _rv, _tv, per_view = cv2.stereoCalibrateExtended(  # type: ignore[call-overload]
         obj, left, right, Ks[0], Ds[0], Ks[1], Ds[1], size, None, None, flags=flags,
         criteria=CRITERIA,
     )  # fmt: skip
@@ -264,14 +265,15 @@ def select_model(
         if errors or isinstance(whole, str):
             score.error = errors[0] if errors else str(whole)
         else:
-            dy = np.abs(np.concatenate([r[1] for r in mine]))
-            rep = np.concatenate([r[2] for r in mine])
+            held = [(r[1], r[2]) for r in mine if len(r) == 3]  # no errors: all of them
+            dy = np.abs(np.concatenate([d for d, _ in held]))
+            rep = np.concatenate([e for _, e in held])
             score.heldout_row_err_px = {
                 "median": float(np.median(dy)),
                 "p95": float(np.percentile(dy, 95)),
                 "rms": float(np.sqrt(np.mean(dy**2))),
             }
-            score.fold_mse = np.array([np.mean(r[1] ** 2) for r in mine])
+            score.fold_mse = np.array([np.mean(d**2) for d, _ in held])
             score.heldout_reproj_px = float(np.sqrt(np.mean(rep**2)))
         scores.append(score)
     chosen, why = _choose(scores)
@@ -285,10 +287,15 @@ def _choose(scores: list[CandidateScore]) -> tuple[str, str]:
             "no lens model could be fitted with one view left out: "
             + "; ".join(f"{s.name}: {s.error}" for s in scores)
         )
-    best = min(usable, key=lambda s: float(np.mean(s.fold_mse)))
+
+    def mse(s: CandidateScore) -> np.ndarray:
+        assert s.fold_mse is not None  # a usable score's
+        return s.fold_mse
+
+    best = min(usable, key=lambda s: float(np.mean(mse(s))))
 
     def excess(s: CandidateScore) -> tuple[float, float]:
-        diff = s.fold_mse - best.fold_mse  # type: ignore[operator]
+        diff = mse(s) - mse(best)
         se = float(np.std(diff, ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else 0.0
         return float(np.mean(diff)), se
 

@@ -349,7 +349,8 @@ def opencv_sample_calibration(
         | cv2.CALIB_FIX_K4
         | cv2.CALIB_FIX_K5
     )
-    rms, K1, D1, K2, D2, R, T, _E, _F = cv2.stereoCalibrate(
+    # distCoeffs None (zeros to start from), which the binding takes and the stubs do not allow
+    rms, K1, D1, K2, D2, R, T, _E, _F = cv2.stereoCalibrate(  # type: ignore[call-overload]
         obj,
         left,
         right,

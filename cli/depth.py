@@ -15,6 +15,7 @@ from rigsync.depth.depth import disparity_colour, to_millimetres
 from rigsync.depth.obstacles import hint_for
 from rigsync.depth.pipeline import Pipeline, nearest
 from rigsync.rig.config import ConfigError, load_config
+from rigsync.rig.pipelines import pipeline_from_files
 
 from .console import fail, fail_lines, line, print_json
 from .files import pair_or_fail
@@ -120,7 +121,7 @@ def depth(
         _check_config(config, rig)
     images = pair_or_fail(left, right)
     try:
-        pipe = Pipeline.from_files(calib, config, rig, obstacles=True)
+        pipe = pipeline_from_files(calib, config, rig, obstacles=True)
         res = pipe.process(*images)
     except ValueError as exc:
         raise fail(str(exc)) from None

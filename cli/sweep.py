@@ -46,8 +46,9 @@ from rigsync.depth.evaluate import (
     render_sim,
     sweep,
 )
-from rigsync.depth.params import error_message, matcher_defaults, uav_roi
+from rigsync.depth.params import error_message, matcher_preset, uav_roi
 from rigsync.drivers.sim import SimConfig
+from rigsync.rig.config import kind_matcher_defaults
 
 from .console import fail, line, print_json
 from .depth import check_out_folder
@@ -177,7 +178,7 @@ def _file_source(
         d_truth,
         z_truth,
         m,
-        matcher_defaults("ueye_pair"),
+        matcher_preset("uav"),
         region,
     )
 
@@ -195,7 +196,7 @@ def _sim_source(
         pair.truth_disparity,
         pair.truth_depth,
         pair.nonoccluded,  # as Middlebury's nonocc: no true match exists elsewhere
-        matcher_defaults("sim"),
+        matcher_preset("uav"),
         region,
     )
 
@@ -548,7 +549,7 @@ def sweep_command(
         grid[name] = values
     kind = defaults or ("sim" if rig == "sim" and url is None else "ueye_pair")
     try:
-        base = matcher_defaults(kind)
+        base = kind_matcher_defaults(kind)
     except ValueError as exc:
         raise fail(f"--defaults {exc}") from None
     try:  # every combination checked before anything is rendered or read

@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from .cloud import cluster_depth_adaptive, cluster_optics, flat_cloud, remove_statistical_outliers
 from .evaluate import SimPair
-from .params import MatcherParams, matcher_defaults, uav_roi
+from .params import MatcherParams, matcher_preset, uav_roi
 from .pipeline import Pipeline
 
 SURFACE_M = 0.1  # within this of the true surface a point is on the object (table VII)
@@ -77,7 +77,7 @@ def sim_cloud_case(
         raise ValueError(f"outlier_share must be in [0, 1), got {outlier_share:g}")
     if source not in ("truth", "matched"):
         raise ValueError(f"source: expected 'truth' or 'matched', got {source!r}")
-    params = matcher or MatcherParams(**matcher_defaults("sim"))
+    params = matcher or MatcherParams(**matcher_preset("uav"))
     w, h = pair.calibration.image_size
     x0, y0, rw, rh = uav_roi(w, h)
     if source == "matched":

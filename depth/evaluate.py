@@ -48,7 +48,7 @@ from pydantic import ValidationError
 from rigsync.calibration.model import StereoCalibration
 from rigsync.drivers.sim import PinholeCamera, Scene, SceneView, SimConfig, stereo_geometry
 
-from .params import MatcherParams, ScanParams, error_message, matcher_defaults
+from .params import MatcherParams, ScanParams, error_message, matcher_preset
 from .pipeline import Pipeline
 
 TruthKind = Literal["disparity", "depth"]
@@ -426,7 +426,7 @@ class SweepSource:
     truth_disparity: np.ndarray | None = None
     truth_depth: np.ndarray | None = None
     mask: np.ndarray | None = None
-    base_matcher: dict[str, Any] = field(default_factory=lambda: matcher_defaults("sim"))
+    base_matcher: dict[str, Any] = field(default_factory=lambda: matcher_preset("uav"))
     roi: tuple[int, int, int, int] | str | None = "uav"
 
 

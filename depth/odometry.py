@@ -48,6 +48,8 @@ from scipy.optimize import least_squares, minimize
 
 from .odometry_ba import bundle_adjust
 from .odometry_features import FeatureMatcher, Features, gray
+from .rotation import quaternion_xyzw as quaternion_xyzw  # re-exported: callers import it here
+from .rotation import rotation_angle_deg as rotation_angle_deg
 
 log = logging.getLogger(__name__)
 
@@ -105,32 +107,6 @@ class OdometryParams:
                 f"n_features must be at least min_tracked ({self.min_tracked}), "
                 f"got {self.n_features}"
             )
-
-
-def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix."""
-    m = np.asarray(R, dtype=np.float64)
-    tr = np.trace(m)
-    if tr > 0.0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4, (m[1, 0] - m[0, 1]) / s]
-    out = np.asarray(q) / np.linalg.norm(q)
-    return -out if out[3] < 0 else out
-
-
-def rotation_angle_deg(R: np.ndarray) -> float:
-    """Angle of a rotation matrix, degrees."""
-    c = (np.trace(R) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
 def _nelder_mead(cost: Any, x0: np.ndarray, steps: list[float], restarts: int = 3) -> np.ndarray:
@@ -255,7 +231,7 @@ class StereoOdometry:
         params: OdometryParams | None = None,
     ) -> None:
         p = params or OdometryParams()
-        changes = {}
+        changes: dict[str, Any] = {}
         if estimator is not None:
             changes["estimator"] = estimator
         if features is not None:
@@ -372,7 +348,7 @@ class StereoOdometry:
         )
         if not ok or inliers is None or len(inliers) < self.params.min_tracked:
             return None
-        idx = inliers.ravel()
+        idx = np.asarray(inliers, dtype=np.intp).ravel()
         return self._refine(X[idx], uv[idx], ur[idx], (_rodrigues(rvec), tvec.ravel()))
 
     def _refine(

@@ -27,7 +27,7 @@ from rigsync.calibration.range_curve import RangeCurve
 
 from .depth import clamp_range
 from .matcher import Matcher
-from .params import MatcherParams, ScanParams, matcher_defaults
+from .params import MatcherParams, ScanParams, matcher_preset
 from .pipeline import Result, match_checked, stage_timings
 from .scans import LaserScan, _band, reduce_band
 
@@ -110,7 +110,7 @@ class PanoramicPipeline:
             raise ValueError("homographies straighten a stacked pair's rotated views only")
         self.layout = layout
         self.range_curve = range_curve
-        self.matcher_params = matcher or MatcherParams(**matcher_defaults("panoramic_pair"))
+        self.matcher_params = matcher or MatcherParams(**matcher_preset("panoramic"))
         self.scan = scan or ScanParams(hor_angle_deg=179.999, ver_angle_deg=vfov_deg * 0.999)
         self.matcher = Matcher(self.matcher_params, cores=cores)
         self.homographies = homographies

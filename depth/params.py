@@ -12,8 +12,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validat
 
 from .prefilter import Prefilter
 
-UAV_KINDS = ("ueye_pair", "sim")  # kinds whose default ROI is the UAV rig's
-
 
 def uav_roi(width: int, height: int) -> tuple[int, int, int, int]:
     """The UAV rig's ROI, Rect(0, 120, 752, 240) at 752x480: the middle half of the rows."""
@@ -242,31 +240,27 @@ _PANORAMIC = MatcherParams(
     disp12_max_diff=1,
     pre_filter_cap=63,
 )
-_KIND_MATCHERS: Mapping[str, MatcherParams] = MappingProxyType(
-    {
-        "ueye_pair": _UAV,
-        "sim": _UAV,
-        "uvc_pair": _UAV,
-        "zed": _ZED,
-        "panoramic_pair": _PANORAMIC,
-    }
+#: the source rigs' matchers by preset name; a rig family names the preset its
+#: kinds start from (``RigFields.MATCHER_PRESET``), so no rig kind is named here
+PRESETS: Mapping[str, MatcherParams] = MappingProxyType(
+    {"uav": _UAV, "zed": _ZED, "panoramic": _PANORAMIC}
 )
 
 
-def matcher_defaults(kind: str) -> dict[str, Any]:
-    """A fresh dict of the ``matcher:`` values a rig of ``kind`` starts from; a
-    config's partial ``matcher:`` block is merged over it (``{**defaults, **block}``)
-    and validated as :class:`MatcherParams`."""
+def matcher_preset(name: str) -> dict[str, Any]:
+    """A fresh dict of the ``matcher:`` values of preset ``name`` (``uav``,
+    ``zed``, ``panoramic``); a config's partial ``matcher:`` block is merged
+    over it (``{**preset, **block}``) and validated as :class:`MatcherParams`."""
     try:
-        params = _KIND_MATCHERS[kind]
+        params = PRESETS[name]
     except KeyError:
-        known = ", ".join(_KIND_MATCHERS)
-        raise ValueError(f"rig kind {kind!r} has no matcher defaults (kinds: {known})") from None
+        known = ", ".join(PRESETS)
+        raise ValueError(f"no matcher preset {name!r} (presets: {known})") from None
     return params.model_dump(exclude_unset=True)
 
 
 # The three source rigs' matchers by name, for scripts and tests (copies:
-# the values live in _KIND_MATCHERS alone).
-UAV_MATCHER: dict[str, Any] = matcher_defaults("ueye_pair")
-ZED_MATCHER: dict[str, Any] = matcher_defaults("zed")
-PANORAMIC_MATCHER: dict[str, Any] = matcher_defaults("panoramic_pair")
+# the values live in PRESETS alone).
+UAV_MATCHER: dict[str, Any] = matcher_preset("uav")
+ZED_MATCHER: dict[str, Any] = matcher_preset("zed")
+PANORAMIC_MATCHER: dict[str, Any] = matcher_preset("panoramic")

@@ -22,8 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
-from pydantic import BaseModel, ValidationError
 from rigsync.calibration.io import load_any
 from rigsync.calibration.model import Rectification, StereoCalibration
 from rigsync.calibration.range_curve import RangeCurve
@@ -35,11 +33,9 @@ from .depth import clamp_range, disparity_to_depth
 from .matcher import Matcher, Roi
 from .obstacles import Obstacle, ObstacleParams, find_obstacles
 from .params import (
-    UAV_KINDS,
     MatcherParams,
     ScanParams,
-    error_message,
-    matcher_defaults,
+    matcher_preset,
     uav_roi,
 )
 from .scans import LaserScan, horizontal_scan, vertical_scan
@@ -179,33 +175,28 @@ class Pipeline:
     def from_files(
         cls,
         calib_path: Path | str,
-        config_path: Path | str | None = None,
-        rig: str | None = None,
+        matcher: MatcherParams | None = None,
+        roi: Roi | str | None = "uav",
+        scan: ScanParams | None = None,
         *,
-        obstacles: bool | None = None,
+        obstacles: ObstacleParams | bool | None = None,
         **kwargs: Any,
     ) -> Pipeline:
         """A pipeline for a calibration file (any format rigsync reads; when the
-        file has no image size it is taken from the first pair) and, optionally,
-        the ``matcher``, ``roi``, ``scan`` and ``obstacles`` of one rig of a rig
-        config. With no config: the UAV rig's defaults (SGBM 3+64, block 5, ROI
-        Rect(0,120,752,240)). ``obstacles``: None finds obstacles when the rig's
-        ``obstacles.enabled`` says so, True always (with the rig's parameters or
-        the defaults), False never."""
-        try:  # files that state their size are checked now, not at the first pair
-            calibration: Any = load_any(calib_path)
-        except ValueError as exc:
-            if "image size" not in str(exc):
-                raise
-            calibration = lambda size: load_any(calib_path, image_size=size)  # noqa: E731
-        matcher, roi, scan = MatcherParams(**matcher_defaults("ueye_pair")), "uav", ScanParams()
-        found, enabled = ObstacleParams(), False
-        if config_path is not None:
-            matcher, roi, scan, found, enabled = _rig_params(Path(config_path), rig)
-        if obstacles is None:
-            obstacles = enabled
+        file has no image size it is taken from the first pair). Left out: the
+        UAV rig's parameters (SGBM 3+64, block 5, ROI Rect(0,120,752,240)).
+        ``obstacles``: the parameters to find obstacles with, True for the
+        defaults, None or False for none. A rig config's parameters come through
+        :func:`rigsync.rig.pipelines.pipeline_from_files`."""
+        if obstacles is True:
+            obstacles = ObstacleParams()
         return cls(
-            calibration, matcher, roi, scan, obstacles=found if obstacles else None, **kwargs
+            lazy_calibration(calib_path),
+            matcher if matcher is not None else MatcherParams(**matcher_preset("uav")),
+            roi,
+            scan if scan is not None else ScanParams(),
+            obstacles=obstacles or None,
+            **kwargs,
         )
 
     def process(self, left: np.ndarray, right: np.ndarray, stamp_ns: int = 0) -> Result:
@@ -240,7 +231,7 @@ class Pipeline:
         hor = horizontal_scan(z_raw, r.fx, r.cx - x, band_roi, self.scan, stamp_ns, self.frame_h)
         ver = vertical_scan(z_raw, r.fy, r.cy - y, band_roi, self.scan, stamp_ns, self.frame_v)
         t.append(time.perf_counter())
-        stages = ("rectify", "match", "depth", "scans")
+        stages: tuple[str, ...] = ("rectify", "match", "depth", "scans")
         cloud = found = None
         if self.obstacle_params is not None:
             p = self.obstacle_params
@@ -307,60 +298,18 @@ def stage_timings(names: tuple[str, ...], marks: list[float]) -> dict[str, float
     return timings
 
 
-def _rig_params(
-    path: Path, rig: str | None
-) -> tuple[MatcherParams, Roi | str | None, ScanParams, ObstacleParams, bool]:
-    """``matcher``, ``roi``, ``scan`` and ``obstacles`` (with its ``enabled``)
-    of one rig of a rig config, completed from the rig kind's defaults; errors
-    name the file and the key."""
+def lazy_calibration(
+    calib_path: Path | str,
+) -> StereoCalibration | Callable[[tuple[int, int]], StereoCalibration]:
+    """The calibration of a file, or, for a file that states no image size,
+    a loader the pipeline calls with the first pair's size. Files that state
+    their size are checked now, not at the first pair."""
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
-        raise ValueError(f"{path}: cannot read rig config: {exc}") from None
-    rigs = doc.get("rigs") if isinstance(doc, dict) else None
-    if not isinstance(rigs, list) or not rigs:
-        raise ValueError(f"{path}: rigs: expected a list of rigs")
-    names = [r.get("name") for r in rigs if isinstance(r, dict)]
-    if rig is None:
-        if len(rigs) != 1:
-            raise ValueError(f"{path}: several rigs ({', '.join(map(str, names))}); name one")
-        chosen = rigs[0]
-    else:
-        matches = [r for r in rigs if isinstance(r, dict) and r.get("name") == rig]
-        if not matches:
-            raise ValueError(f"{path}: no rig named {rig!r} (rigs: {', '.join(map(str, names))})")
-        chosen = matches[0]
-    kind = chosen.get("kind", "sim")
-    where = f"{path}: rigs[{rigs.index(chosen)}]"
-
-    def block(name: str, model: type[BaseModel], values: dict[str, Any]) -> Any:
-        try:
-            return model.model_validate(values, strict=True)  # as the rig config: "5" is no number
-        except ValidationError as exc:
-            raise ValueError(
-                "; ".join(
-                    f"{where}.{name}.{'.'.join(map(str, e['loc']))}: {error_message(e)}"
-                    for e in exc.errors()
-                )
-            ) from None
-
-    try:
-        defaults = matcher_defaults(kind)
+        return load_any(calib_path)
     except ValueError as exc:
-        raise ValueError(f"{where}.kind: {exc}") from None
-    matcher = block("matcher", MatcherParams, {**defaults, **(chosen.get("matcher") or {})})
-    scan = block("scan", ScanParams, chosen.get("scan") or {})
-    found = dict(chosen.get("obstacles") or {})
-    enabled = bool(found.pop("enabled", False))
-    found.pop("udp", None)  # the rig's notifier, not the pipeline's
-    obstacles = block("obstacles", ObstacleParams, found)
-    roi: Roi | str | None = "uav" if kind in UAV_KINDS else None
-    if "roi" in chosen:
-        value = chosen["roi"]
-        if value is not None and (not isinstance(value, list) or len(value) != 4):
-            raise ValueError(f"{where}.roi: expected [x, y, w, h] or null, got {value!r}")
-        roi = None if value is None else tuple(int(v) for v in value)  # type: ignore[assignment]
-    return matcher, roi, scan, obstacles, enabled
+        if "image size" not in str(exc):
+            raise
+    return lambda size: load_any(calib_path, image_size=size)
 
 
 def nearest(scan: LaserScan) -> tuple[float, float] | None:

@@ -526,9 +526,9 @@ class TriggerController:
                 raise
             for k in reversed(steps):  # the board's old width did not fit: width first
                 self._send_setting(k, want[k])
-        for k in ("polarity", "stamps"):
-            if k in want:
-                self._send_setting(k, want[k])
+        for key in ("polarity", "stamps"):
+            if key in want:
+                self._send_setting(key, want[key])
         if self._want_running:
             self._command("START", internal=True)
 

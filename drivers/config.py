@@ -4,8 +4,9 @@ kind) and the ``trigger:`` block. Defaults are the source rigs' values."""
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, ClassVar, Literal, Self
+from typing import Annotated, Any, ClassVar, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
@@ -161,10 +162,11 @@ class RigFields(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     DEFAULT_ROI: ClassVar[bool] = False
-    #: the source rig whose matcher defaults a partial ``matcher:`` block is
-    #: completed from (``ueye_pair``, ``zed``, ``panoramic_pair``...); None: the
-    #: matcher's own defaults
-    MATCHER_PRESET: ClassVar[str | None] = None
+    #: what a partial ``matcher:`` block is completed from: the name of one of
+    #: the source rigs' presets (``uav``, ``zed``, ``panoramic``:
+    #: ``rigsync.depth.params.PRESETS``), or a mapping of matcher values of the
+    #: family's own; None: the matcher's own defaults
+    MATCHER_PRESET: ClassVar[str | Mapping[str, Any] | None] = None
 
 
 class UEyePairFields(RigFields):
@@ -173,7 +175,7 @@ class UEyePairFields(RigFields):
     output, where a trigger board would be a second, conflicting source."""
 
     kind: Literal["ueye_pair"]
-    MATCHER_PRESET: ClassVar[str | None] = "ueye_pair"
+    MATCHER_PRESET: ClassVar[str | Mapping[str, Any] | None] = "uav"
     cameras: UEyePairCameras = Field(default_factory=UEyePairCameras)
     trigger: TriggerConfig | None = Field(default_factory=TriggerConfig)
     DEFAULT_ROI: ClassVar[bool] = True

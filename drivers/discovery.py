@@ -434,8 +434,13 @@ def _video4linux(found: _Found) -> None:
             found.add(DeviceEntry("video", "-", name, None, address, dev), None)
             continue
         usb = _SysUsb.read(usb_dir) if usb_dir is not None else None
-        vid = int(m.group(1), 16) if m else usb.vid
-        pid = int(m.group(2), 16) if m else usb.pid
+        vid: int | None
+        pid: int | None
+        if m:
+            vid, pid = int(m.group(1), 16), int(m.group(2), 16)
+        else:
+            assert usb is not None  # no modalias and no USB device: left out above
+            vid, pid = usb.vid, usb.pid
         what = known_usb(vid, pid) if vid is not None and pid is not None else None
         kind = what.kind if what and what.kind in ("zed", "capture_card") else "uvc"
         model = what.model if what and kind != "uvc" else ((usb and usb.product) or name)

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from collections.abc import Mapping
 from typing import Annotated, Any, ClassVar, Literal, NamedTuple, Self
 
 import numpy as np
@@ -203,7 +204,7 @@ class PanoramicPairFields(RigFields):
     (a fitted disparity -> range curve) and takes no ``calibration:``."""
 
     kind: Literal["panoramic_pair"]
-    MATCHER_PRESET: ClassVar[str | None] = "panoramic_pair"
+    MATCHER_PRESET: ClassVar[str | Mapping[str, Any] | None] = "panoramic"
     cameras: PanoramicPairCameras
 
     @model_validator(mode="after")

@@ -42,6 +42,7 @@ import os
 import re
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
@@ -703,7 +704,7 @@ class UvcPairFields(RigFields):
     """A ``kind: uvc_pair`` rig: its cameras; the calibration file is required."""
 
     kind: Literal["uvc_pair"]
-    MATCHER_PRESET: ClassVar[str | None] = "uvc_pair"
+    MATCHER_PRESET: ClassVar[str | Mapping[str, Any] | None] = "uav"
     cameras: UvcPairCameras
 
 

@@ -21,6 +21,7 @@ where the file is; the calibration side reads it at the per-eye size.
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -122,7 +123,7 @@ class ZedFields(RigFields):
     the ZED study's StereoBM defaults."""
 
     kind: Literal["zed"]
-    MATCHER_PRESET: ClassVar[str | None] = "zed"
+    MATCHER_PRESET: ClassVar[str | Mapping[str, Any] | None] = "zed"
     cameras: ZedCameras = Field(default_factory=ZedCameras)
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal, Union
@@ -39,7 +40,7 @@ from rigsync.depth.params import (
     MatcherParams,
     ScanParams,
     error_message,
-    matcher_defaults,
+    matcher_preset,
     uav_roi,
 )
 from rigsync.drivers.config import RigFields, TriggerConfig
@@ -167,13 +168,12 @@ class _RigBase(BaseModel):
 
     @field_validator("matcher", mode="before")
     @classmethod
-    def _matcher_defaults(cls, v: Any, info: ValidationInfo) -> Any:
+    def _matcher_preset(cls, v: Any, info: ValidationInfo) -> Any:
         """A partial ``matcher:`` block merged over the defaults of the kind's
         preset (its family's ``MATCHER_PRESET``, or the matcher's own)."""
         if v is not None and not isinstance(v, dict):
             return v
-        preset = getattr(cls, "MATCHER_PRESET", None)
-        return {**(matcher_defaults(preset) if preset else {}), **(v or {})}
+        return {**preset_values(getattr(cls, "MATCHER_PRESET", None)), **(v or {})}
 
     @field_validator("roi", mode="after")
     @classmethod
@@ -252,6 +252,27 @@ def _models() -> tuple[dict[str, type[_RigBase]], type[BaseModel]]:
         )
         _composed[key] = (by_kind, config_file)
     return _composed[key]
+
+
+def preset_values(preset: str | Mapping[str, Any] | None) -> dict[str, Any]:
+    """The matcher values a family's ``MATCHER_PRESET`` stands for."""
+    if preset is None:
+        return {}
+    if isinstance(preset, str):
+        return matcher_preset(preset)
+    return dict(preset)
+
+
+def kind_matcher_defaults(kind: str) -> dict[str, Any]:
+    """The ``matcher:`` values a rig of ``kind`` starts from (its family's preset);
+    ``ValueError`` naming the kinds there are for one nobody registered."""
+    try:
+        model = rig_model(kind)
+    except KeyError:
+        raise ValueError(
+            f"rig kind {kind!r} has no family (kinds: {', '.join(rig_kinds())})"
+        ) from None
+    return preset_values(model.MATCHER_PRESET)
 
 
 def rig_kinds() -> tuple[str, ...]:

@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from rigsync.calibration.model import StereoCalibration
 from rigsync.depth.odometry import OdometryResult, StereoOdometry
+from rigsync.depth.rotation import matrix_from_quaternion
 
 if TYPE_CHECKING:
     from .config import OdometryConfig
@@ -98,14 +99,7 @@ def rotation_from_quaternion(q: Any) -> np.ndarray:
             f"quaternion: expected a unit quaternion (norm 1 within {UNIT_TOLERANCE:g}), "
             f"got norm {norm:.6g}"
         )
-    x, y, z, w = v / norm
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return matrix_from_quaternion(v / norm)
 
 
 def checked_matrix(m: Any) -> np.ndarray:

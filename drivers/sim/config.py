@@ -3,7 +3,8 @@ the faults they inject. Defaults describe the UAV rig's test scene."""
 
 from __future__ import annotations
 
-from typing import Annotated, ClassVar, Literal, Self
+from collections.abc import Mapping
+from typing import Annotated, Any, ClassVar, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -248,7 +249,7 @@ class SimRigFields(RigFields):
     cameras instead: they expose one image per pulse it reports."""
 
     kind: Literal["sim"]
-    MATCHER_PRESET: ClassVar[str | None] = "sim"
+    MATCHER_PRESET: ClassVar[str | Mapping[str, Any] | None] = "uav"
     cameras: SimCameras = Field(default_factory=SimCameras)
     trigger: SimTriggerConfig | None = Field(
         default_factory=SimTriggerConfig, validate_default=True

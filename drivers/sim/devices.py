@@ -598,7 +598,9 @@ class SimCamera(CameraBase):
             # seeding it per (seed, camera, trigger) keeps every image reproducible
             cv2.setRNGSeed(hash((world.config.seed, side_id, seq & 0xFFFFFFFF)) & 0x7FFFFFFF)
             noise = np.empty_like(signal)
-            cv2.randn(noise, 0.0, world.config.noise_std)
+            # mean and stddev as numbers, which the binding takes (InputArray
+            # scalars) and the stubs, typing them as arrays only, do not allow
+            cv2.randn(noise, 0.0, world.config.noise_std)  # type: ignore[call-overload]
             signal += noise
         image = np.clip(signal + 0.5, 0, 255).astype(np.uint8)
         code.stamp(image, seq)

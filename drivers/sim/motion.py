@@ -419,7 +419,9 @@ class _Caster:
                 on_y &= ~on_x  # the faces as one axis each: x, else y, else z
                 s = np.where(on_x, z, x)
                 r = np.where(on_y, z, y)
-                shade = np.where(on_x, _SHADE[0], np.where(on_y, _SHADE[1], _SHADE[2]))
+                shade: np.ndarray | np.float32 = np.where(
+                    on_x, _SHADE[0], np.where(on_y, _SHADE[1], _SHADE[2])
+                )
             else:
                 s, r = (p(0), p(1)) if surf.axis == 2 else (p(0), p(2))
                 shade = np.float32(surf.shade)
@@ -477,7 +479,7 @@ def render_sequence(
             if noise_std > 0.0:
                 cv2.setRNGSeed(hash((seed, side, seq)) & 0x7FFFFFFF)
                 noise = np.empty_like(signal)
-                cv2.randn(noise, 0.0, noise_std)
+                cv2.randn(noise, 0.0, noise_std)  # type: ignore[call-overload]  # scalars: see devices
                 signal += noise
             images.append(np.clip(signal + 0.5, 0, 255).astype(np.uint8))
             if side == 0:

@@ -30,7 +30,7 @@ from rigsync.depth.evaluate import (
     sweep,
     write_pfm,
 )
-from rigsync.depth.params import matcher_defaults
+from rigsync.depth.params import matcher_preset
 
 
 def test_pfm_written_by_hand_reads_top_row_first(tmp_path: Path) -> None:
@@ -199,7 +199,7 @@ def test_combinations_and_invalid_ones() -> None:
         {"block_size": 21, "algorithm": "sgbm"},
     ]
     with pytest.raises(ValueError, match="combination block_size=4: block_size: must be odd"):
-        matcher_for(matcher_defaults("sim"), {"block_size": 4})
+        matcher_for(matcher_preset("uav"), {"block_size": 4})
 
 
 @pytest.fixture(scope="module")

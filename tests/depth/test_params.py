@@ -6,7 +6,8 @@ from __future__ import annotations
 import pytest
 from pydantic import ValidationError
 from rigsync.depth import params as P
-from rigsync.depth.params import MatcherParams, matcher_defaults
+from rigsync.depth.params import MatcherParams, matcher_preset
+from rigsync.rig.config import kind_matcher_defaults
 
 # The DESIGN table, written out here rather than read from the code under test.
 UAV = {
@@ -49,28 +50,28 @@ PANORAMIC = {
     ],
 )
 def test_each_kind_starts_from_its_design_values(kind: str, table: dict) -> None:
-    p = MatcherParams(**matcher_defaults(kind))
+    p = MatcherParams(**kind_matcher_defaults(kind))
     assert {k: getattr(p, k) for k in table} == table
 
 
 def test_defaults_are_fresh_copies_and_partial_blocks_merge_over_them() -> None:
-    d = matcher_defaults("zed")
+    d = matcher_preset("zed")
     d["block_size"] = 7
-    assert matcher_defaults("zed")["block_size"] == 21  # the one place is not mutated
-    merged = MatcherParams(**{**matcher_defaults("zed"), "num_disparities": 128})
+    assert matcher_preset("zed")["block_size"] == 21  # the one place is not mutated
+    merged = MatcherParams(**{**matcher_preset("zed"), "num_disparities": 128})
     assert (merged.algorithm, merged.block_size, merged.num_disparities) == ("bm", 21, 128)
 
 
 def test_unknown_kinds_are_named() -> None:
     with pytest.raises(ValueError, match=r"rig kind 'stereo' has no matcher defaults \(kinds: "):
-        matcher_defaults("stereo")
+        matcher_preset("stereo")
 
 
 def test_the_old_names_are_the_same_values() -> None:
-    assert matcher_defaults("ueye_pair") == P.UAV_MATCHER
-    assert matcher_defaults("zed") == P.ZED_MATCHER
-    assert matcher_defaults("panoramic_pair") == P.PANORAMIC_MATCHER
-    assert matcher_defaults("sim") == P.UAV_MATCHER
+    assert matcher_preset("uav") == P.UAV_MATCHER
+    assert matcher_preset("zed") == P.ZED_MATCHER
+    assert matcher_preset("panoramic") == P.PANORAMIC_MATCHER
+    assert matcher_preset("uav") == P.UAV_MATCHER
 
 
 @pytest.mark.parametrize(

@@ -19,7 +19,7 @@ from rigsync.depth.panoramic import (
     rotate_out,
     side_by_side_views,
 )
-from rigsync.depth.params import MatcherParams, matcher_defaults
+from rigsync.depth.params import MatcherParams, matcher_preset
 from rigsync.drivers.base import CameraBase, CameraInfo, DeviceConfigError, Frame
 from rigsync.drivers.panoramic import (
     FAMILY,
@@ -219,7 +219,7 @@ def side_by_side_scene(width: int = 1920, height: int = 240) -> tuple[np.ndarray
 def test_side_by_side_front_and_back_pairs_both_give_positive_disparity() -> None:
     left, right, truth = side_by_side_scene()
     params = MatcherParams(
-        **{**matcher_defaults("panoramic_pair"), "min_disparity": 0, "num_disparities": 32}
+        **{**matcher_preset("panoramic"), "min_disparity": 0, "num_disparities": 32}
     )
     with Matcher(params, cores=1) as m:
         (fl, fr), (bl, br) = side_by_side_views(left, right)
@@ -271,7 +271,7 @@ def test_frame_size_limits_and_tolerance_within_a_period() -> None:
 
 def test_the_rig_model_is_the_panoramic_kind_with_its_matcher_preset() -> None:
     assert FAMILY.config_models == {"panoramic_pair": PanoramicPairFields}
-    assert PanoramicPairFields.MATCHER_PRESET == "panoramic_pair"
+    assert PanoramicPairFields.MATCHER_PRESET == "panoramic"
     rig = PanoramicPairFields(
         kind="panoramic_pair", cameras={"top": {"device": "0"}, "bottom": {"device": "1"}}
     )
@@ -321,7 +321,7 @@ def test_a_side_by_side_rig_builds_left_and_right_and_its_pipeline_joins_both_ha
     d = np.array([2.0, 4.0, 8.0, 16.0, 32.0])
     curve = fit_range_curve(d, 24.0 / d, model="inverse")
     params = MatcherParams(
-        **{**matcher_defaults("panoramic_pair"), "min_disparity": 0, "num_disparities": 32}
+        **{**matcher_preset("panoramic"), "min_disparity": 0, "num_disparities": 32}
     )
     with PanoramicPipeline(curve, params, layout="side_by_side", cores=1) as pipe:
         res = pipe.process(left, right)

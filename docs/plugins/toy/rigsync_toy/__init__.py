@@ -1,0 +1,1 @@
+"""A worked rigsync plugin (docs/plugins.md): a rig family and a sink."""
