@@ -828,3 +828,11 @@ class ArduinoTrigger(TriggerBase):
             )
         assert self._ctl is not None
         self.achieved_rate_hz = self._ctl.set_rate(rate_hz)
+
+
+def open_arduino_trigger(
+    port: str, *, rate_hz: float, width_us: float, **settings: Any
+) -> ArduinoTrigger:
+    """The trigger factory of ``serial`` ports (a device path, ``serial://PATH``)
+    and ``auto`` (found by USB id): the registry's ``open_trigger`` calls it."""
+    return ArduinoTrigger(port, rate_hz=rate_hz, width_us=width_us, **settings)

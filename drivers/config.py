@@ -5,12 +5,36 @@ from __future__ import annotations
 
 import re
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 Gain = Annotated[float, Field(ge=0.0, le=100.0)]
+
+
+@dataclass(frozen=True)
+class Mirroring:
+    """Gain mirroring of a pair: the left camera runs auto gain and the right
+    one is written the left's gain when it moved ``step`` or more, at most
+    once per ``min_interval_s`` (each write is a USB control transfer), and
+    its exposure too with ``exposure``."""
+
+    step: float = 0.5
+    min_interval_s: float = 0.02
+    exposure: bool = False
+
+
+@dataclass(frozen=True)
+class Views:
+    """How a rig's views reach the pipeline: ``pair`` (two cameras, one view
+    each), ``side_by_side`` (one frame holding both), or, for a panoramic
+    pair, ``stacked`` or ``side_by_side`` equirectangular bands with
+    ``vfov_deg`` of vertical field."""
+
+    layout: Literal["pair", "side_by_side", "stacked"] = "pair"
+    vfov_deg: float | None = None
 
 
 class _Strict(BaseModel):
@@ -78,6 +102,11 @@ class _StereoSettings(_Strict):
     mirror_gain_step: Annotated[float, Field(ge=0.0, le=100.0)] = 0.5
     mirror_interval_ms: Annotated[float, Field(ge=0.0, le=10_000.0)] = 20.0
     mirror_exposure: bool = False
+
+    def mirroring(self) -> Mirroring | None:
+        if not self.gain_mirroring:
+            return None
+        return Mirroring(self.mirror_gain_step, self.mirror_interval_ms / 1e3, self.mirror_exposure)
 
     @field_validator("exposure_ms")
     @classmethod
@@ -168,6 +197,24 @@ class RigFields(BaseModel):
     #: family's own; None: the matcher's own defaults
     MATCHER_PRESET: ClassVar[str | Mapping[str, Any] | None] = None
 
+    #: the camera settings a stopped rig reports (``GET /rigs/{rig}/camera``)
+    CAMERA_SETTINGS: ClassVar[tuple[str, ...]] = ("exposure_ms", "gain", "auto_gain", "fps")
+
+    def mirroring(self) -> Mirroring | None:
+        """The rig's gain mirroring, or None (the default: no mirroring)."""
+        return None
+
+    def views(self) -> Views:
+        """How the rig's views reach the pipeline (default: two cameras)."""
+        return Views()
+
+    def configured_camera_settings(self) -> dict[str, Any]:
+        """Exposure, gain, auto gain and frame rate as the ``cameras:`` block
+        sets them (None where this kind's block has no such field)."""
+        cams = getattr(self, "cameras", None)
+        fields = type(cams).model_fields if isinstance(cams, BaseModel) else {}
+        return {k: getattr(cams, k) if k in fields else None for k in self.CAMERA_SETTINGS}
+
 
 class UEyePairFields(RigFields):
     """A uEye pair: on a trigger board (``trigger:``, found by USB id by
@@ -179,6 +226,9 @@ class UEyePairFields(RigFields):
     cameras: UEyePairCameras = Field(default_factory=UEyePairCameras)
     trigger: TriggerConfig | None = Field(default_factory=TriggerConfig)
     DEFAULT_ROI: ClassVar[bool] = True
+
+    def mirroring(self) -> Mirroring | None:
+        return self.cameras.mirroring()
 
     @model_validator(mode="after")
     def _one_sync_source(self) -> Self:

@@ -1,4 +1,6 @@
-"""Device families: each turns its rig config into the parts of a running rig.
+"""The one registry of device plugins: rig families, cameras and triggers.
+
+Device families: each turns its rig config into the parts of a running rig.
 
 A rig is a composition, not one shape: two triggered cameras (the uEye pair),
 one device whose frames hold both views (a ZED), two free-running cameras
@@ -10,6 +12,16 @@ names a family, so adding one is its module, its config model and one
 :func:`register_family` (in :data:`BUILTIN` here, or an entry point of group
 ``rigsync.families`` in another installed package, as python-can finds
 interfaces).
+
+Cameras and triggers have a table each, as python-can's ``can.Bus(interface=...)``
+and pyserial's URL handlers do: a camera by driver name (:func:`open_camera`),
+a trigger by its port's URL scheme (:func:`open_trigger`: ``sim://rig``,
+``serial:///dev/ttyACM0`` or a plain device path, ``auto``). Built-in ones
+are imported on first use; other packages add theirs with entry points of
+groups ``rigsync.cameras`` and ``rigsync.triggers`` (name or scheme =
+``module:factory``), or :func:`register_camera` / :func:`register_trigger`.
+A name nobody registered raises :class:`~.base.NoDriverError` (a
+``LookupError``), not ``DeviceNotFound``: no device was looked for.
 
 A family does not load calibration files: ``drivers`` imports nothing above
 it. It says where the calibration is (:class:`CalibrationSource`) and the
@@ -36,6 +48,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "rigsync.families"
+CAMERA_GROUP = "rigsync.cameras"
+TRIGGER_GROUP = "rigsync.triggers"
 
 Pairing = Literal["trigger", "frame_counter", "free_run", "side_by_side"]
 PAIRINGS: tuple[str, ...] = get_args(Pairing)
@@ -212,11 +226,17 @@ class RigFamily(Protocol):
     and raises :class:`~.base.DeviceError` or ``ValueError`` naming the rig
     and the field when it cannot."""
 
-    kinds: tuple[str, ...]
-    #: per kind, the model of the fields this family adds to a rig config (its
-    #: ``kind`` literal, ``cameras`` and any block of its own), a subclass of
-    #: :class:`~.config.RigFields`; the server adds the common fields
-    config_models: Mapping[str, type[RigFields]]
+    # read-only members (a class attribute, as the built-in families have, does)
+
+    @property
+    def kinds(self) -> tuple[str, ...]: ...
+
+    @property
+    def config_models(self) -> Mapping[str, type[RigFields]]:
+        """Per kind, the model of the fields this family adds to a rig config (its
+        ``kind`` literal, ``cameras`` and any block of its own), a subclass of
+        :class:`~.config.RigFields`; the server adds the common fields."""
+        ...
 
     def build(self, config: Any) -> RigParts: ...
 
@@ -352,3 +372,127 @@ def build_rig(config: Any) -> RigParts:
     family); nothing is opened. The caller opens the devices and calls
     :meth:`RigParts.release` when the rig is done."""
     return family_for(config.kind, rig=config.name).build(config)
+
+
+# -- cameras and triggers ---------------------------------------------------------------
+
+CameraFactory = Callable[..., Camera]
+TriggerFactory = Callable[..., Trigger]
+
+#: camera drivers that ship with rigsync: ``factory(name, **settings)``
+BUILTIN_CAMERAS: dict[str, str] = {
+    "sim": "rigsync.drivers.sim.devices:SimCamera",
+    "ueye": "rigsync.drivers.ueye.camera:open_ueye_camera",
+    "uvc": "rigsync.drivers.uvc:UVCCamera",
+    "zed": "rigsync.drivers.zed:ZedCamera",
+}
+#: trigger drivers by port scheme: ``factory(port, *, rate_hz, width_us, **settings)``
+BUILTIN_TRIGGERS: dict[str, str] = {
+    "sim": "rigsync.drivers.sim.devices:open_sim_trigger",
+    "serial": "rigsync.drivers.arduino:open_arduino_trigger",
+    "auto": "rigsync.drivers.arduino:open_arduino_trigger",
+}
+
+
+class _Table:
+    """Factories by name: the built-in ones and entry points of ``group``,
+    both imported when first asked for, and those registered in code."""
+
+    def __init__(self, group: str, builtin: Mapping[str, str]) -> None:
+        self.group = group
+        self.builtin = dict(builtin)
+        self.registered: dict[str, Callable[..., Any]] = {}
+        self._plugins: dict[str, metadata.EntryPoint] | None = None
+        self._lock = threading.Lock()
+
+    def _entry_points(self) -> dict[str, metadata.EntryPoint]:
+        with self._lock:
+            if self._plugins is None:
+                try:
+                    found = metadata.entry_points(group=self.group)
+                except Exception as exc:  # a broken installation: the built-in ones still work
+                    log.warning(
+                        "%s plugins not searched: %s: %s", self.group, type(exc).__name__, exc
+                    )
+                    found = ()
+                self._plugins = {ep.name: ep for ep in found}
+            return self._plugins
+
+    def names(self) -> list[str]:
+        return sorted({*self.builtin, *self._entry_points(), *self.registered})
+
+    def get(self, name: str) -> Callable[..., Any] | None:
+        if name in self.registered:
+            return self.registered[name]
+        spec = self.builtin.get(name)
+        if spec is not None:
+            factory = _load_builtin(spec)
+        else:
+            ep = self._entry_points().get(name)
+            if ep is None:
+                return None
+            factory = ep.load()
+        self.registered.setdefault(name, factory)
+        return factory
+
+
+_cameras = _Table(CAMERA_GROUP, BUILTIN_CAMERAS)
+_triggers = _Table(TRIGGER_GROUP, BUILTIN_TRIGGERS)
+
+
+def register_camera(driver: str, factory: CameraFactory) -> None:
+    _cameras.registered[driver] = factory
+
+
+def register_trigger(scheme: str, factory: TriggerFactory) -> None:
+    """``scheme`` is a port's URL scheme (``sim`` for ``sim://rig``), or
+    ``serial`` for plain device paths (and ``serial:///dev/ttyACM0``), or
+    ``auto`` for the port ``auto``."""
+    _triggers.registered[scheme] = factory
+
+
+def trigger_scheme(port: str) -> str:
+    """The registry key of a trigger port: its URL scheme, ``auto``, or
+    ``serial`` for a plain device path."""
+    if port == "auto":
+        return "auto"
+    return port.split("://", 1)[0] if "://" in port else "serial"
+
+
+def camera_drivers() -> list[str]:
+    return _cameras.names()
+
+
+def trigger_schemes() -> list[str]:
+    return _triggers.names()
+
+
+def open_camera(driver: str, name: str, **settings: Any) -> Camera:
+    """A camera object (not yet opened) of ``driver``."""
+    factory = _cameras.get(driver)
+    if factory is None:
+        known = camera_drivers()
+        raise NoDriverError(
+            name,
+            f"no camera driver {driver!r} (available: {', '.join(known) or 'none'})",
+            kind=driver,
+            available=known,
+        )
+    return factory(name, **settings)  # type: ignore[no-any-return]
+
+
+def open_trigger(port: str, *, rate_hz: float, width_us: float, **settings: Any) -> Trigger:
+    """A trigger object (not yet opened) for ``port``, by its scheme;
+    ``settings`` are the driver's own (a trigger board's ``polarity`` and
+    ``ready_timeout``). A port no driver takes raises :class:`~.base.NoDriverError`."""
+    scheme = trigger_scheme(port)
+    factory = _triggers.get(scheme)
+    if factory is None:
+        known = trigger_schemes()
+        raise NoDriverError(
+            port,
+            f"no trigger driver for {scheme!r} ports (available: {', '.join(known) or 'none'})",
+            kind=scheme,
+            available=known,
+        )
+    return factory(port, rate_hz=rate_hz, width_us=width_us, **settings)  # type: ignore[no-any-return]

@@ -49,7 +49,7 @@ from .base import (
     DeviceConfigError,
     Frame,
 )
-from .config import RigFields
+from .config import RigFields, Views
 from .families import RigParts
 from .uvc import Fourcc, UVCCamera, is_replay, probe_size
 
@@ -207,14 +207,18 @@ class PanoramicPairFields(RigFields):
     MATCHER_PRESET: ClassVar[str | Mapping[str, Any] | None] = "panoramic"
     cameras: PanoramicPairCameras
 
+    def views(self) -> Views:
+        return Views(self.cameras.layout, self.cameras.vfov_deg)
+
     @model_validator(mode="after")
     def _range_not_intrinsics(self) -> Self:
         # the common fields are the server's; seen here once composed with them
         fields = type(self).model_fields
-        if "calibration" in fields and getattr(self, "calibration", None) is not None:
+        calibration = getattr(self, "calibration", None) if "calibration" in fields else None
+        if calibration is not None:
             raise ValueError(
                 "calibration: a panoramic_pair rig has no intrinsics (its depth comes from "
-                f"range_curve:), got {self.calibration}"  # type: ignore[attr-defined]
+                f"range_curve:), got {calibration}"
             )
         if "range_curve" in fields and getattr(self, "range_curve", None) is None:
             raise ValueError(

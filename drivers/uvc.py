@@ -62,7 +62,7 @@ from .base import (
     Frame,
     now_ns,
 )
-from .config import RigFields
+from .config import Mirroring, RigFields
 from .families import CalibrationSource, RigParts
 
 log = logging.getLogger(__name__)
@@ -706,6 +706,9 @@ class UvcPairFields(RigFields):
     kind: Literal["uvc_pair"]
     MATCHER_PRESET: ClassVar[str | Mapping[str, Any] | None] = "uav"
     cameras: UvcPairCameras
+
+    def mirroring(self) -> Mirroring | None:
+        return Mirroring() if self.cameras.gain_mirroring else None
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from typing import Annotated, Any, ClassVar, Literal
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationInfo, field_validator
 
 from .base import CameraInfo, DeviceConfigError, DeviceNotFound
-from .config import RigFields
+from .config import RigFields, Views
 from .families import CalibrationSource, RigParts
 from .uvc import SYSFS_V4L, UVCCamera, is_replay, probe_size
 from .zed_modes import ZED_MODES, ZedMode
@@ -125,6 +125,9 @@ class ZedFields(RigFields):
     kind: Literal["zed"]
     MATCHER_PRESET: ClassVar[str | Mapping[str, Any] | None] = "zed"
     cameras: ZedCameras = Field(default_factory=ZedCameras)
+
+    def views(self) -> Views:
+        return Views("side_by_side")
 
 
 def find_zed(sysfs: Path = SYSFS_V4L) -> str:

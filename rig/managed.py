@@ -215,7 +215,7 @@ class ManagedRig:
         self._panoramic = panoramic
         self._curve = curve
         self._adaptive = None
-        cams = self.config.cameras
+        mirroring = self.config.mirroring()  # the rig kind's: its family knows
         self._make_pipeline = self._new_pipeline
         self.pipeline = self._new_pipeline()
         if parts.trigger is not None:
@@ -226,11 +226,15 @@ class ManagedRig:
             self._publish,
             name=self.name,
             workers=self.workers,
-            gain_mirroring=getattr(cams, "gain_mirroring", False),
-            mirror=MirrorSettings(
-                step=getattr(cams, "mirror_gain_step", 0.5),
-                min_interval_s=getattr(cams, "mirror_interval_ms", 20.0) / 1e3,
-                exposure=getattr(cams, "mirror_exposure", False),
+            gain_mirroring=mirroring is not None,
+            mirror=(
+                MirrorSettings(
+                    step=mirroring.step,
+                    min_interval_s=mirroring.min_interval_s,
+                    exposure=mirroring.exposure,
+                )
+                if mirroring is not None
+                else MirrorSettings()
             ),
         )
         self._stop.clear()
@@ -255,19 +259,19 @@ class ManagedRig:
         """A pipeline of the rig's current config (matcher, ROI, scan) and
         calibration: what every worker builds when the generation changes."""
         cfg = self.config
-        cams = cfg.cameras
         cores = worker_cores(self.workers)
         if self._panoramic:
             assert self._curve is not None
             # a scan block of the config's own, else the full circle over the
             # cameras' vertical field (the common default is the UAV's 84 deg)
             given = "scan" in cfg.model_fields_set
+            views = cfg.views()
             return PanoramicPipeline(
                 self._curve,
                 cfg.matcher,
                 cfg.scan if given else None,
-                vfov_deg=getattr(cams, "vfov_deg", 60.0),
-                layout=getattr(cams, "layout", "stacked"),
+                vfov_deg=views.vfov_deg or 60.0,
+                layout=views.layout,
                 frame_prefix=self.name,
                 cores=cores,
             )
@@ -414,14 +418,8 @@ class ManagedRig:
         reports them (the config's while the rig is stopped)."""
         cams = self.cameras()
         if not cams:
-            c = self.config.cameras
-            one = {
-                "exposure_ms": getattr(c, "exposure_ms", None),
-                "gain": getattr(c, "gain", None),
-                "auto_gain": getattr(c, "auto_gain", None),
-                "fps": getattr(c, "fps", None),
-            }
-            right = {**one, "auto_gain": False} if getattr(c, "gain_mirroring", False) else one
+            one = self.config.configured_camera_settings()
+            right = {**one, "auto_gain": False} if self.config.mirroring() is not None else one
             return {"left": one, "right": right}
         out = {}
         for side, cam in cams.items():

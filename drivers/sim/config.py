@@ -8,7 +8,7 @@ from typing import Annotated, Any, ClassVar, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ..config import RigFields, SimCameras, TriggerConfig
+from ..config import Mirroring, RigFields, SimCameras, TriggerConfig, Views
 
 Probability = Annotated[float, Field(ge=0.0, le=1.0)]
 Interval = tuple[float, float]
@@ -256,6 +256,12 @@ class SimRigFields(RigFields):
     )
     sim: SimConfig = Field(default_factory=SimConfig)
     DEFAULT_ROI: ClassVar[bool] = True
+
+    def mirroring(self) -> Mirroring | None:
+        return self.cameras.mirroring()
+
+    def views(self) -> Views:
+        return Views("side_by_side" if self.sim.sync == "side_by_side" else "pair")
 
     @model_validator(mode="after")
     def _has_trigger(self) -> Self:

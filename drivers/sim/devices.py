@@ -45,7 +45,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
@@ -640,8 +640,8 @@ class SimStereoCamera(SimCamera):
     disconnects, a stale first frame): one device, so both views go together.
     """
 
-    def __init__(self, name: str, *, channel: str, **settings: object) -> None:
-        super().__init__(name, channel=channel, side="left", **settings)  # type: ignore[arg-type]
+    def __init__(self, name: str, *, channel: str, **settings: Any) -> None:
+        super().__init__(name, channel=channel, side="left", **settings)
 
     def _image(self, world: SimWorld, seq: int, scene_t: float, gain: float) -> np.ndarray:
         views = [self._view_image(world, s, i, seq, scene_t, gain) for i, s in enumerate(SIDES)]
@@ -777,3 +777,20 @@ class SimTrigger(TriggerBase):
                 k += int(skipped)
                 self._seq += int(skipped)
                 self._scene_t += skipped / rate
+
+
+def open_sim_trigger(
+    port: str,
+    *,
+    rate_hz: float,
+    width_us: float,
+    polarity: str = "high",
+    ready_timeout: float = 0.0,
+    latency_floor_us: float = 0.0,
+) -> SimTrigger:
+    """The trigger factory of ``sim://CHANNEL`` ports. A family that builds
+    its trigger from a rig's ``trigger:`` block passes the board's settings as
+    well; they mean nothing here (a simulated pulse has no line level, no boot
+    banner and no USB)."""
+    del polarity, ready_timeout, latency_floor_us
+    return SimTrigger(port.split("://", 1)[1], rate_hz=rate_hz, width_us=width_us)

@@ -16,8 +16,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 from ..base import DeviceConfigError, Trigger, TriggerPulse
-from ..families import CalibrationSource, RigParts, register_family
-from ..registry import open_camera, open_trigger
+from ..families import CalibrationSource, RigParts, open_camera, open_trigger, register_family
 from .config import SimRigFields
 from .devices import SimCamera, SimStereoCamera, SimWorld, _Job
 

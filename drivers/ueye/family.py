@@ -16,8 +16,7 @@ from typing import Any, ClassVar
 
 from ..base import DeviceNotFound, Trigger
 from ..config import UEyePairFields
-from ..families import CalibrationSource, RigParts
-from ..registry import open_trigger
+from ..families import CalibrationSource, RigParts, open_trigger
 from . import api as api_mod
 from . import wiring
 from .camera import UEyeCamera

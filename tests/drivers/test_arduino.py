@@ -11,7 +11,7 @@ import tty
 
 import numpy as np
 import pytest
-from rigsync.drivers import registry
+from rigsync.drivers import families as registry
 from rigsync.drivers.arduino import (
     ArduinoTrigger,
     NotATrigger,

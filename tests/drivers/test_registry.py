@@ -4,7 +4,7 @@ nobody registered."""
 from __future__ import annotations
 
 import pytest
-from rigsync.drivers import registry
+from rigsync.drivers import families as registry
 from rigsync.drivers.base import DeviceError, DeviceNotFound, NoDriverError
 from rigsync.drivers.sim import SimCamera, SimTrigger
 
@@ -28,7 +28,7 @@ def test_open_trigger_picks_the_driver_by_the_port_scheme() -> None:
 
 
 def test_a_registered_factory_gets_the_name_and_settings(monkeypatch) -> None:
-    monkeypatch.setattr(registry, "_cameras", dict(registry._cameras))
+    monkeypatch.setattr(registry._cameras, "registered", dict(registry._cameras.registered))
     made = []
 
     def factory(name: str, **settings):
@@ -74,7 +74,7 @@ def test_serial_and_auto_ports_go_to_the_arduino_driver(port: str) -> None:
 
 
 def test_a_registered_serial_driver_takes_the_documented_ports(monkeypatch) -> None:
-    monkeypatch.setattr(registry, "_triggers", dict(registry._triggers))
+    monkeypatch.setattr(registry._triggers, "registered", dict(registry._triggers.registered))
     opened = []
     registry.register_trigger("serial", lambda port, **kw: opened.append((port, kw)) or "t")
     registry.register_trigger("auto", lambda port, **kw: opened.append((port, kw)) or "a")
@@ -104,6 +104,6 @@ def test_the_trigger_config_refuses_ports_of_no_shape(port: str, match: str) -> 
 
 
 def test_with_nothing_registered_the_message_says_none(monkeypatch) -> None:
-    monkeypatch.setattr(registry, "_cameras", {})
+    monkeypatch.setattr(registry, "_cameras", registry._Table("rigsync.none", {}))
     with pytest.raises(NoDriverError, match=r"no camera driver 'sim' \(available: none\)"):
         registry.open_camera("sim", "c")

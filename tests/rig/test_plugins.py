@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -30,6 +31,8 @@ def plugin_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     change to the test environment): on PYTHONPATH its entry points are found
     as those of any installed distribution."""
     target = tmp_path_factory.mktemp("toy-plugin")
+    source = tmp_path_factory.mktemp("toy-source") / "toy"
+    shutil.copytree(TOY, source)  # pip builds in the source folder: not in the tree
     subprocess.run(
         [
             sys.executable,
@@ -42,7 +45,7 @@ def plugin_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
             "--no-build-isolation",
             "--target",
             str(target),
-            str(TOY),
+            str(source),
         ],
         check=True,
         capture_output=True,

@@ -38,7 +38,12 @@ ROI_TOP, ROI_BOTTOM = 120, 360  # the UAV rig's band of rows: no depth outside i
 
 
 def latest(seq: int, published: float | None = None) -> RigResult:
-    return RigResult(seq, 0, None, published if published is not None else float(seq))  # type: ignore[arg-type]
+    return RigResult(
+        seq,
+        0,
+        None,
+        published=published if published is not None else float(seq),  # type: ignore[arg-type]
+    )
 
 
 def test_concurrent_requests_for_one_key_run_one_encoder() -> None:

@@ -41,7 +41,9 @@ class ToyFamily:
 
     def build(self, config: Any) -> RigParts:
         name, cams = config.name, config.cameras
-        world = SimWorld.create(name, SimConfig(baseline_m=cams.baseline_m), cams.width, cams.height)
+        world = SimWorld.create(
+            name, SimConfig(baseline_m=cams.baseline_m), cams.width, cams.height
+        )
         size = (cams.width, cams.height)
         common = dict(channel=name, fps=cams.fps, free_run=True)
         return RigParts(
