@@ -39,6 +39,7 @@ from prometheus_client.core import (
 from prometheus_client.registry import Collector
 from rigsync.depth.pipeline import Result
 from rigsync.rig import now_ns, version
+from rigsync.rig.books import camera_frames, frame_drops, missing_frames, pair_drops, pairing_books
 from rigsync.rig.managed import ManagedRig
 from rigsync.rig.manager import RigManager
 from rigsync.sync.errors import ThreadError
@@ -53,82 +54,6 @@ RIG_STATES = ("starting", "running", "degraded", "stopped", "failed")
 SIDES = ("left", "right")
 STAGE_BUCKETS_S = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
 LATENCY_BUCKETS_S = (0.01, 0.025, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0, 2.5, 5.0)
-
-
-@dataclass(frozen=True, slots=True)
-class Drop:
-    """Frames of one side thrown away for one cause. ``side`` is ``unknown``
-    where the count does not record which camera the frame came from."""
-
-    side: str
-    cause: str
-    frames: int
-
-
-def frame_drops(rig: ManagedRig) -> list[Drop]:
-    """Every frame thrown away between a camera and a pair, counted on the
-    side it came from, by cause: the one list both ``/metrics`` and
-    ``/rigs/{rig}/health`` show.
-
-    ``orphan``: its partner never came (the other camera missed the
-    trigger); ``unassigned``: nothing to pair it by (no pulse fits);
-    ``late``: its trigger was already paired past; ``duplicate``: a second
-    frame for one trigger on one side; ``stale``: its stamp does not follow
-    the previous frame's; ``queue_full``: the pairing thread fell behind and
-    the oldest frame was dropped from the runtime's queue."""
-    runtime = rig.runtime
-    if runtime is None:
-        return []
-    stats = runtime.pairer.stats
-    with stats.lock:
-        by_side = getattr(stats, "dropped", None)  # per side and cause, where the pairer keeps it
-        if isinstance(by_side, dict):
-            drops = [
-                Drop(side, cause, int(n))
-                for side, causes in by_side.items()
-                for cause, n in causes.items()
-            ]
-        else:
-            drops = [
-                Drop("left", "orphan", stats.dropped_right),  # the right frame never came
-                Drop("right", "orphan", stats.dropped_left),
-                Drop("left", "unassigned", stats.unassigned_left),
-                Drop("right", "unassigned", stats.unassigned_right),
-                Drop("unknown", "late", stats.late),
-                Drop("unknown", "duplicate", stats.duplicates),
-            ]
-    c = runtime.counters
-    drops += [
-        Drop("left", "queue_full", c.queue_drops_left),
-        Drop("right", "queue_full", c.queue_drops_right),
-    ]
-    return drops
-
-
-def missing_frames(rig: ManagedRig) -> dict[str, int]:
-    """Per side, the triggers whose frame of that side never came while the
-    other side's did: a camera's missed triggers, as the host sees them."""
-    runtime = rig.runtime
-    if runtime is None:
-        return {}
-    stats = runtime.pairer.stats
-    with stats.lock:
-        return {"left": stats.dropped_left, "right": stats.dropped_right}
-
-
-def camera_frames(rig: ManagedRig) -> dict[str, int]:
-    """Frames each camera delivered to the host (the driver's own count,
-    where the driver keeps one)."""
-    runtime = rig.runtime
-    if runtime is None:
-        return {}
-    out: dict[str, int] = {}
-    for side, camera in runtime.cameras.items():
-        stats = getattr(camera, "stats", None)
-        frames = getattr(stats, "frames", None)
-        if isinstance(frames, int):
-            out[side] = frames
-    return out
 
 
 def gains(rig: ManagedRig) -> tuple[float | None, float | None]:
@@ -309,11 +234,8 @@ class RigCollector(Collector):
             runtime = rig.runtime
             if runtime is None:
                 continue
-            stats = runtime.pairer.stats
-            with stats.lock:
-                n_pairs = stats.pairs
-                counts = list(stats.skew_counts)
-                skew_sum_s = stats.skew_sum_ms / 1e3
+            books = pairing_books(rig)
+            n_pairs, counts, skew_sum_s = books.pairs, books.skew_counts, books.skew_sum_ms / 1e3
             pairs.add_metric([name], n_pairs)
             cumulative = np.cumsum(counts).tolist()
             bounds = zip(SKEW_BUCKETS_MS, cumulative[:-1], strict=True)
@@ -322,9 +244,8 @@ class RigCollector(Collector):
             skew.add_metric([name], buckets, skew_sum_s)
             c = runtime.counters.as_dict()
             processed.add_metric([name], c["processed"])
-            pairs_dropped.add_metric([name, "queue_full"], c["pipeline_drops"])
-            pairs_dropped.add_metric([name, "compute_error"], c["process_errors"])
-            pairs_dropped.add_metric([name, "publish_error"], c["publish_errors"])
+            for cause, n in pair_drops(rig).items():
+                pairs_dropped.add_metric([name, cause], n)
             for side, n in camera_frames(rig).items():
                 frames.add_metric([name, side], n)
             for d in frame_drops(rig):
@@ -388,7 +309,7 @@ def rate_counts(rig: ManagedRig) -> dict[str, int] | None:
         "trigger_pulses": runtime.book.pulses_seen,
         "frames_left": frames.get("left", both),
         "frames_right": frames.get("right", both),
-        "pairs": runtime.pairer.stats.pairs,
+        "pairs": pairing_books(rig).pairs,
         "processed_pairs": runtime.counters.processed,
     }
 

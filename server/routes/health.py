@@ -10,16 +10,10 @@ from datetime import UTC, datetime
 
 import numpy as np
 from fastapi import APIRouter
+from rigsync.rig.books import camera_frames, frame_drops, missing_frames, pair_drops, pairing_books
 
 from ..api_models import RigHealth
-from ..metrics import (
-    camera_frames,
-    device_counters,
-    device_format,
-    frame_drops,
-    missing_frames,
-    trigger_clock,
-)
+from ..metrics import device_counters, device_format, trigger_clock
 from .deps import RigDep, errors
 from .metrics import MetricsDep
 
@@ -39,7 +33,7 @@ def rig_health(rig: RigDep, m: MetricsDep) -> dict[str, object]:
     skews = tracker.skews(rig.name)
     runtime = rig.runtime
     pairs = processed = 0
-    pair_drops: dict[str, int] = {}
+    drops: dict[str, int] = {}
     devices: dict[str, dict[str, object]] = {}
     thread_errors: dict[str, int] = {}
     last_error = None
@@ -48,16 +42,11 @@ def rig_health(rig: RigDep, m: MetricsDep) -> dict[str, object]:
     max_ever = None
     if runtime is not None:
         c = runtime.counters.as_dict()
-        stats = runtime.pairer.stats
-        with stats.lock:
-            pairs = stats.pairs
-            max_ever = stats.skew_max_ms / 1e3 if stats.pairs else None
+        books = pairing_books(rig)
+        pairs = books.pairs
+        max_ever = books.skew_max_ms / 1e3 if books.pairs else None
         processed = c["processed"]
-        pair_drops = {
-            "queue_full": c["pipeline_drops"],
-            "compute_error": c["process_errors"],
-            "publish_error": c["publish_errors"],
-        }
+        drops = pair_drops(rig)
         master, slave = c["last_gain_left"], c["last_gain_right"]
         gain = {
             "master": master,
@@ -103,7 +92,7 @@ def rig_health(rig: RigDep, m: MetricsDep) -> dict[str, object]:
         "processed_pairs": processed,
         "frame_drops": [asdict(d) for d in frame_drops(rig)],
         "missing_frames": missing_frames(rig),
-        "pair_drops": pair_drops,
+        "pair_drops": drops,
         "skew": {
             "pairs": int(skews.size),
             # percentiles that are observed skews, so p50 <= p99 <= max holds exactly

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
+from rigsync.rig.books import pairing_books
 from rigsync.rig.managed import ManagedRig
 
 from ..api_models import RigDetail, RigSummary
@@ -17,7 +18,7 @@ def summary(rig: ManagedRig) -> dict[str, object]:
         "kind": rig.config.kind,
         "state": rig.state,
         "reason": rig.reason,
-        "pairs": rig.runtime.pairer.stats.pairs if rig.runtime is not None else 0,
+        "pairs": pairing_books(rig).pairs,
         "fps": rig.output_fps(),
         "error": rig.error,
     }
