@@ -114,7 +114,7 @@ def _detect_pairs(
                     f"{option} {path} is {img_size[0]}x{img_size[1]} but {first} is "
                     f"{size[0]}x{size[1]}: both cameras' images must have one size"
                 )
-        if dl.found and dr.found:
+        if dl.found and dr.found and dl.corners is not None and dr.corners is not None:
             views.append(ViewPair(Path(lefts[i]).name, dl.corners, dr.corners))
             images.append((left, right))
             continue
@@ -134,7 +134,7 @@ def _detect_pairs(
 
 def guided_capture(
     url: str, rig: str, board: BoardSpec, wanted: int, timeout_s: float, quiet: bool
-) -> tuple[list[ViewPair], list[tuple], tuple[int, int], int]:
+) -> tuple[list[ViewPair], list[tuple], tuple[int, int]]:
     """Collect ``wanted`` distinct board views from a running rig, telling the
     person where the board has not been yet."""
     import httpx
@@ -163,14 +163,16 @@ def guided_capture(
                 continue
             last_seq = seq
             pair = cv2.imdecode(np.frombuffer(resp.content, np.uint8), cv2.IMREAD_GRAYSCALE)
+            if pair is None:  # not an image: the next answer may be
+                continue
             half = pair.shape[1] // 2
             left, right = pair[:, :half], pair[:, half:]
             size = (half, pair.shape[0])
             dl = detect(left, board)
-            if not dl.found:
+            if not dl.found or dl.corners is None:  # a found board has its corners
                 continue
             dr = detect(right, board)
-            if not dr.found:
+            if not dr.found or dr.corners is None:
                 continue
             cover = cover or Coverage(size)
             if not cover.add(dl.corners):
@@ -239,8 +241,8 @@ def _table(report: CalibrationReport, output: Path, diff: dict[str, float] | Non
         line(f"chosen {sel.why}")
     for w in report.warnings:
         warn(w)
-    for r in report.rejected:
-        line(f"rejected {r['file']}: {r['reason']}")
+    for bad in report.rejected:
+        line(f"rejected {bad['file']}: {bad['reason']}")
     if diff:
         d = Table(title="difference against the other calibration", show_header=True)
         d.add_column("value")
@@ -492,7 +494,7 @@ def export(
         if chosen.calibration is not None:
             calib = load_any(chosen.calibration, image_size=chosen.image_size)
         elif chosen.kind == "sim":
-            geometry = stereo_geometry(chosen.sim, *chosen.image_size)  # type: ignore[union-attr]
+            geometry = stereo_geometry(chosen.sim, *chosen.image_size)  # type: ignore[attr-defined]
             calib = StereoCalibration.of_geometry(geometry, source="exact (simulated rig)")
         else:
             raise fail(f"--rig {rig!r}: a {chosen.kind} rig without a calibration file")

@@ -124,7 +124,7 @@ def _roi(text: str | None, default: str | None) -> tuple[int, int, int, int] | s
         parts = ()
     if len(parts) != 4 or parts[2] <= 0 or parts[3] <= 0:
         raise fail(f"--roi {value!r}: expected uav, full or x,y,w,h with w, h > 0")
-    return parts  # type: ignore[return-value]
+    return parts
 
 
 def _file_source(

@@ -408,13 +408,13 @@ class _Table:
     def _entry_points(self) -> dict[str, metadata.EntryPoint]:
         with self._lock:
             if self._plugins is None:
+                found: list[metadata.EntryPoint] = []
                 try:
-                    found = metadata.entry_points(group=self.group)
+                    found = list(metadata.entry_points(group=self.group))
                 except Exception as exc:  # a broken installation: the built-in ones still work
                     log.warning(
                         "%s plugins not searched: %s: %s", self.group, type(exc).__name__, exc
                     )
-                    found = ()
                 self._plugins = {ep.name: ep for ep in found}
             return self._plugins
 
@@ -478,7 +478,7 @@ def open_camera(driver: str, name: str, **settings: Any) -> Camera:
             kind=driver,
             available=known,
         )
-    return factory(name, **settings)  # type: ignore[no-any-return]
+    return factory(name, **settings)
 
 
 def open_trigger(port: str, *, rate_hz: float, width_us: float, **settings: Any) -> Trigger:
@@ -495,4 +495,4 @@ def open_trigger(port: str, *, rate_hz: float, width_us: float, **settings: Any)
             kind=scheme,
             available=known,
         )
-    return factory(port, rate_hz=rate_hz, width_us=width_us, **settings)  # type: ignore[no-any-return]
+    return factory(port, rate_hz=rate_hz, width_us=width_us, **settings)

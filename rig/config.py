@@ -23,7 +23,7 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, Literal, Union
+from typing import Annotated, Any, Literal, Union, cast
 
 import yaml
 from pydantic import (
@@ -137,10 +137,9 @@ class SinkConfig(BaseModel):
         return dict(self.model_extra or {})
 
 
-class _RigBase(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-    DEFAULT_ROI: ClassVar[bool] = False  # UAV rigs: the middle half of the rows
+class _RigBase(RigFields):
+    """The fields every rig config has; a kind's model is its family's
+    :class:`RigFields` subclass over this (which wins where both say)."""
 
     # every kind overrides ``kind`` and ``cameras``; declaring them here first
     # puts them first in validation order, so the checks below can see cameras
@@ -150,7 +149,7 @@ class _RigBase(BaseModel):
     calibration: Path | None = None
     range_curve: Path | None = None  # a fitted disparity -> range curve instead of f·B/d
     trigger: TriggerConfig | None = None
-    matcher: MatcherParams = Field(default=None, validate_default=True)  # type: ignore[assignment]
+    matcher: MatcherParams = Field(default=None, validate_default=True)
     roi: Roi | None = Field(default=None, validate_default=True)
     scan: ScanParams = Field(default_factory=ScanParams)
     obstacles: ObstaclesConfig = Field(default_factory=ObstaclesConfig)
@@ -162,9 +161,9 @@ class _RigBase(BaseModel):
     def image_size(self) -> tuple[int, int]:
         """One view as the pipeline gets it: the cameras' own ``image_size``
         where their model says (a panoramic pair's band), else width x height."""
-        cams = self.cameras  # type: ignore[attr-defined]
+        cams = self.cameras
         size = getattr(cams, "image_size", None)
-        return tuple(size) if size is not None else (cams.width, cams.height)  # type: ignore[return-value]
+        return tuple(size) if size is not None else (cams.width, cams.height)
 
     @field_validator("matcher", mode="before")
     @classmethod
@@ -229,7 +228,7 @@ def _compose(kind: str, fields: type[RigFields]) -> type[_RigBase]:
     """The rig-config model of ``kind``: its family's fields over the common ones."""
     name = "".join(part.title() for part in kind.split("_")) + "Rig"
     model = create_model(name, __base__=(fields, _RigBase), __module__=__name__)
-    return model
+    return cast(type[_RigBase], model)
 
 
 _composed: dict[tuple[tuple[str, type], ...], tuple[dict[str, type[_RigBase]], type]] = {}
@@ -243,12 +242,14 @@ def _models() -> tuple[dict[str, type[_RigBase]], type[BaseModel]]:
     key = tuple(fields.items())
     if key not in _composed:
         by_kind = {kind: _compose(kind, model) for kind, model in fields.items()}
-        rig_config = Annotated[Union[tuple(by_kind.values())], Field(discriminator="kind")]  # noqa: UP007
+        # a union of the kinds registered now: a type made at run time, which
+        # no static checker can follow
+        rig_config = Annotated[Union[tuple(by_kind.values())], Field(discriminator="kind")]  # type: ignore[valid-type]  # noqa: UP007
         config_file = create_model(
             "ConfigFile",
             __base__=ConfigFile,
             __module__=__name__,
-            rigs=(Annotated[list[rig_config], Field(min_length=1)], ...),
+            rigs=(Annotated[list[rig_config], Field(min_length=1)], ...),  # type: ignore[valid-type, arg-type]
         )
         _composed[key] = (by_kind, config_file)
     return _composed[key]
@@ -516,7 +517,7 @@ _EXPECTED = {  # strict types, worded for a YAML file
 }
 
 
-def _message(err: dict[str, Any], data: Any, loc: tuple[Any, ...]) -> str:
+def _message(err: Mapping[str, Any], data: Any, loc: tuple[Any, ...]) -> str:
     kind = err["type"]
     if kind == "extra_forbidden":
         allowed = _allowed_keys(data, loc[:-1])
@@ -588,7 +589,7 @@ def validate_document(
         # strict: "5" is not a number, true is not 1, 5.0 is not an integer; JSON
         # mode, so a YAML list still gives a tuple and a string a path
         model = ConfigFile.validating_model()
-        checked = model.model_validate_json(json.dumps(plain, allow_nan=False), strict=True)
+        checked: Any = model.model_validate_json(json.dumps(plain, allow_nan=False), strict=True)
         config = ConfigFile.model_construct(rigs=checked.rigs, service=checked.service)
     except ValidationError as exc:
         for err in exc.errors():

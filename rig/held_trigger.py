@@ -20,6 +20,7 @@ class HeldTrigger:
 
     def __init__(self, inner: Trigger) -> None:
         self._inner = inner
+        self.name = inner.name
         self._released = threading.Event()
         self._released.set()
 
@@ -30,10 +31,6 @@ class HeldTrigger:
     @property
     def held(self) -> bool:
         return not self._released.is_set()
-
-    @property
-    def name(self) -> str:
-        return self._inner.name
 
     @property
     def rate_hz(self) -> float:

@@ -681,8 +681,8 @@ class ManagedRig:
                 return
             latest = self.wait_result(done[0], timeout=0.5)
             pipeline = self.pipeline
-            if latest is None or latest.seq == done[0] or pipeline is None:
-                return
+            if latest is None or latest.seq == done[0] or not isinstance(pipeline, Pipeline):
+                return  # nothing new (a panoramic pipeline has no intrinsics: no obstacles)
             done[0] = latest.seq
             began = time.monotonic()
             report = detect_in(latest, pipeline, params, tracker)
@@ -768,7 +768,7 @@ class ManagedRig:
             self._next_check_s = 1.0
             return
         self._next_check_s = auto.check_s if auto is not None else self.RECTIFICATION_CHECK_S
-        if pipeline.rectifier is None:
+        if not isinstance(pipeline, Pipeline) or pipeline.rectifier is None:
             return
         calib = pipeline.rectifier.calibration
         found = row_alignment(calib, latest.left_raw, latest.right_raw)

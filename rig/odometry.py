@@ -41,7 +41,7 @@ from rigsync.depth.rotation import matrix_from_quaternion
 
 if TYPE_CHECKING:
     from .config import OdometryConfig
-    from .manager import RigResult
+    from .result import RigResult
 
 log = logging.getLogger(__name__)
 

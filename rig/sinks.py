@@ -86,14 +86,14 @@ def sink_factory(kind: str) -> SinkFactory:
     """The factory of ``kind``; ``LookupError`` naming the kinds there are."""
     if kind in BUILTIN:
         module, _, attr = BUILTIN[kind].partition(":")
-        return getattr(importlib.import_module(module), attr)  # type: ignore[no-any-return]
+        return getattr(importlib.import_module(module), attr)
     ep = _entry_points().get(kind)
     if ep is None:
         raise LookupError(
             f"no sink kind {kind!r} (installed: {', '.join(sink_kinds()) or 'none'}; a sink "
             f"package registers one under entry-point group {ENTRY_POINT_GROUP!r})"
         )
-    return ep.load()  # type: ignore[no-any-return]
+    return ep.load()
 
 
 @dataclass

@@ -281,7 +281,7 @@ def _bounded_ws_protocol() -> type | None:
         return None
     import socket
 
-    class BoundedWebSocketProtocol(WebSocketsSansIOProtocol):  # type: ignore[misc]
+    class BoundedWebSocketProtocol(WebSocketsSansIOProtocol):
         SNDBUF = 64 * 1024
         WRITE_HIGH = 32 * 1024
 
@@ -294,7 +294,7 @@ def _bounded_ws_protocol() -> type | None:
                     log.debug("cannot bound a WebSocket's send buffer: %s", exc)
             if isinstance(transport, asyncio.WriteTransport):
                 transport.set_write_buffer_limits(high=self.WRITE_HIGH)
-            super().connection_made(transport)  # type: ignore[arg-type]
+            super().connection_made(transport)
 
     return BoundedWebSocketProtocol
 

@@ -652,7 +652,7 @@ def add_view(_: RequireToken, rig: RigDep, req: BoardRequest | None = None) -> d
             reason = f"left: no {req.board} board found"
         elif dr is None or not dr.found:
             reason = f"right: no {req.board} board found"
-        elif not cover.add(dl.corners):
+        elif dl.corners is None or dr.corners is None or not cover.add(dl.corners):
             reason = "too like a view already kept; move the board"
         else:
             rig.calibration_views.append(
@@ -804,8 +804,8 @@ def odometry_rotation(
         else:
             R = checked_matrix(body.matrix)
     except ValueError as exc:
-        field, _, message = str(exc).partition(": ")
-        raise refuse(422, [Problem(field, message)]) from None
+        name, _sep, message = str(exc).partition(": ")
+        raise refuse(422, [Problem(name, message)]) from None
     worker = odometry_of(rig)
     worker.set_rotation(R)
     return {

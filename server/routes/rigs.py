@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
+from rigsync.depth.pipeline import Pipeline
 from rigsync.rig.books import pairing_books
 from rigsync.rig.managed import ManagedRig
 
@@ -25,9 +26,10 @@ def summary(rig: ManagedRig) -> dict[str, object]:
 
 
 def calibration(rig: ManagedRig) -> dict[str, object]:
-    if rig.pipeline is None or getattr(rig.pipeline, "rectifier", None) is None:
+    pipeline = rig.pipeline
+    if not isinstance(pipeline, Pipeline) or pipeline.rectifier is None:
         return {}  # no pipeline yet, or one without intrinsics (a panoramic pair)
-    r = rig.pipeline.rect
+    r = pipeline.rect
     return {
         "fx_px": r.fx,
         "fy_px": r.fy,
@@ -35,7 +37,7 @@ def calibration(rig: ManagedRig) -> dict[str, object]:
         "cy_px": r.cy,
         "baseline_m": r.baseline_m,
         "source": str(
-            rig.config.calibration or rig.pipeline.rectifier.calibration.meta.get("source", "")
+            rig.config.calibration or pipeline.rectifier.calibration.meta.get("source", "")
         ),
     }
 

@@ -25,6 +25,7 @@ from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BaseModel, Field
 from rigsync.rig import version
+from starlette.requests import HTTPConnection
 
 from ..api_models import Health, Index
 from ..auth import READ_COOKIE, RequireToken, public_read, read_key
@@ -90,7 +91,7 @@ def media_quality(accept: str, wanted: str) -> float:
     return 0.0
 
 
-def wants_html(request: Request) -> bool:
+def wants_html(request: HTTPConnection) -> bool:
     """True when the client names ``text/html`` and prefers it to JSON (a
     browser's navigation); ``*/*`` alone keeps the JSON answer."""
     accept = request.headers.get("accept", "")

@@ -39,6 +39,7 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from ..api_models import RigHealth
 from ..encoding import EncodeCache
+from ..metrics import RigMetrics
 from ..streams import RigStream, StreamHub, Subscriber, hub_of
 from .data import obstacles as obstacles_route
 from .data import odometry_body
@@ -215,7 +216,7 @@ async def odometry_json(stream: RigStream, pose: OdometryPose, frame: str) -> st
     return await stream.encoded(("odometry", pose.seq, pose.published, frame), make)
 
 
-async def health_json(stream: RigStream, metrics: object) -> str:
+async def health_json(stream: RigStream, metrics: RigMetrics) -> str:
     """The rig's ``GET /rigs/{rig}/health`` body, computed at most twice a
     second however many clients stream it."""
 
@@ -300,7 +301,8 @@ async def rig_ws(websocket: WebSocket, rig: str) -> None:
     try:
         first = await asyncio.wait_for(websocket.receive_text(), FIRST_MESSAGE_S)
     except TimeoutError:
-        topics, every = DEFAULT_TOPICS, 1
+        topics: tuple[str, ...] = DEFAULT_TOPICS
+        every = 1
     except WebSocketDisconnect:
         return
     else:
