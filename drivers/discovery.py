@@ -1,5 +1,12 @@
 """What is plugged in: the devices each family can find, for ``rigsync devices``.
 
+Each family knows its own devices, as python-can's interfaces report their
+own configurations: the USB ids it makes of (``usb_devices``, with
+``usb_vendors``) and any listing of its own (``listers``: a uEye SDK's
+camera list), attributes of the family object that this module collects
+from the registry. What is common to every USB and UVC device (pyusb,
+sysfs, pyserial's port list) is here.
+
 Each source is asked on its own and reports what it found or why it could
 not look (an SDK or libusb not installed is a line in the answer, not an
 error), so one missing driver never hides the others' devices.
@@ -11,19 +18,20 @@ grant. So pyusb is asked only for what libusb caches without opening (ids,
 bcdUSB, bus, address, port path, speed), and names and serial numbers come
 from sysfs, which the kernel fills in for every user:
 
-- ``usb``: pyusb, for the USB ids of :data:`USB_DEVICES` and the trigger
+- ``usb``: pyusb, for the USB ids the families know and the trigger
   boards' ids (:data:`rigsync.drivers.arduino.USB_IDS`);
 - ``serial``: pyserial's ``list_ports`` for the trigger boards' ports;
 - ``video4linux``: ``/sys/class/video4linux`` for UVC nodes (ZED, capture
   cards, any UVC camera), with the USB ids from the interface's modalias and
   the link speed of the USB device: a USB 3 camera on a USB 2 link (480 Mbit/s)
   is found but warned about, because its modes will not fit;
-- ``ueye``: the uEye SDK's camera list when its library is present.
+- a family's own listers: the uEye SDK's camera list when its library is
+  present (the ueye_pair family's ``ueye``).
 
 The same device seen by several sources (a ZED by pyusb and as /dev/video0,
 a board by pyusb and as /dev/ttyACM0) is one entry: sources are merged by the
 USB port path (``1-3.2``), which pyusb, sysfs and pyserial all know, and
-uEye cameras by serial number.
+the devices a family's SDK lists by serial number.
 
 Tests point :data:`SYSFS_ROOT`, :data:`USB_BACKEND` and :data:`COMPORTS` at a
 fake sysfs tree, a stub pyusb backend and a stub port list (or pass them to
@@ -128,53 +136,70 @@ def _usb_column(d: DeviceEntry) -> str:
 @dataclass(frozen=True)
 class UsbKnown:
     """What a USB id is to rigsync: the entry's kind and model, whether the
-    device needs a USB 3 link for its video, and a warning the id alone earns."""
+    device needs a USB 3 link for its video, a warning the id alone earns, and
+    ``uvc``: its video node is listed as this kind (a ZED, a capture card)
+    rather than as a plain ``uvc`` camera."""
 
     kind: str
     model: str
     usb3: bool = False
     warning: str | None = None
+    uvc: bool = False
 
 
+@dataclass(frozen=True)
+class Lister:
+    """A family's own listing of its devices: ``run(found)`` adds entries of
+    ``kind`` (or says under ``found.result.unavailable[name]`` why it could
+    not look). ``sdk``: the name of the library it asks; a device of ``kind``
+    that libusb sees is then matched to its entry by serial number, and one
+    the library does not list is warned about."""
+
+    name: str
+    kind: str
+    run: Callable[[Found], None]
+    sdk: str | None = None
+
+
+#: the USB-serial chips of trigger boards (the boards' own ids are
+#: rigsync.drivers.arduino's)
 VENDORS = {
-    0x1409: "IDS Imaging Development Systems",
-    0x2B03: "Stereolabs",
-    0x2935: "Magewell",
     0x2341: "Arduino",
     0x2A03: "Arduino",
     0x1A86: "QinHeng Electronics",
     0x0403: "FTDI",
 }
 
-_ZED_OLD_FIRMWARE = (
-    "old ZED firmware (product {pid:04x}): zed-open-capture and rigsync refuse it; "
-    "update it with ZED Explorer"
-)
 
-#: (vendor, product) -> what it is; product None: any product of the vendor
-USB_DEVICES: dict[tuple[int, int | None], UsbKnown] = {
-    (0x1409, 0x1000): UsbKnown(
-        "ueye",
-        "uEye camera (starter firmware)",
-        warning="uEye camera without its firmware (product 1000): the uEye SDK's USB daemon "
-        "(ueyeusbd) loads it; is the daemon running?",
-    ),
-    (0x1409, None): UsbKnown("ueye", "uEye camera"),
-    (0x2B03, 0xF582): UsbKnown("zed", "ZED", usb3=True),
-    (0x2B03, 0xF682): UsbKnown("zed", "ZED Mini", usb3=True),
-    (0x2B03, 0xF780): UsbKnown("zed", "ZED 2", usb3=True),
-    (0x2B03, 0xF880): UsbKnown("zed", "ZED 2i", usb3=True),
-    (0x2B03, 0xF580): UsbKnown(
-        "zed", "ZED", usb3=True, warning=_ZED_OLD_FIRMWARE.format(pid=0xF580)
-    ),
-    (0x2B03, 0xF680): UsbKnown(
-        "zed", "ZED Mini", usb3=True, warning=_ZED_OLD_FIRMWARE.format(pid=0xF680)
-    ),
-    (0x2B03, 0xF681): UsbKnown("zed_sensors", "ZED Mini sensors (IMU)"),
-    (0x2B03, 0xF781): UsbKnown("zed_sensors", "ZED 2 sensors (IMU)"),
-    (0x2B03, 0xF881): UsbKnown("zed_sensors", "ZED 2i sensors (IMU)"),
-    (0x2935, None): UsbKnown("capture_card", "USB Capture", usb3=True),
-}
+def _families() -> list[Any]:
+    from .families import registered_families
+
+    return registered_families()
+
+
+def usb_devices() -> dict[tuple[int, int | None], UsbKnown]:
+    """(vendor, product) -> what it is, from every family; product None: any
+    product of the vendor."""
+    table: dict[tuple[int, int | None], UsbKnown] = {}
+    for family in _families():
+        table.update(getattr(family, "usb_devices", {}))
+    return table
+
+
+def vendor_names() -> dict[int, str]:
+    names = dict(VENDORS)
+    for family in _families():
+        names.update(getattr(family, "usb_vendors", {}))
+    return names
+
+
+def listers() -> dict[str, Lister]:
+    """Every family's own listers, by source name."""
+    out: dict[str, Lister] = {}
+    for family in _families():
+        for lister in getattr(family, "listers", ()):
+            out[lister.name] = lister
+    return out
 
 
 def known_usb(vid: int, pid: int) -> UsbKnown | None:
@@ -182,7 +207,8 @@ def known_usb(vid: int, pid: int) -> UsbKnown | None:
     board (the ids :mod:`rigsync.drivers.arduino` accepts), or None."""
     from .arduino import USB_IDS, USB_VENDORS
 
-    hit = USB_DEVICES.get((vid, pid)) or USB_DEVICES.get((vid, None))
+    table = usb_devices()
+    hit = table.get((vid, pid)) or table.get((vid, None))
     if hit is not None:
         return hit
     if (vid, pid) in USB_IDS:
@@ -193,7 +219,7 @@ def known_usb(vid: int, pid: int) -> UsbKnown | None:
 
 
 def _vendor(vid: int) -> str:
-    return VENDORS.get(vid, f"USB vendor {vid:04x}")
+    return vendor_names().get(vid, f"USB vendor {vid:04x}")
 
 
 def usb3_on_usb2(model: str, speed_mbps: float | None) -> str | None:
@@ -288,7 +314,7 @@ def _needs_usb3(info: UsbKnown | None, usb_version: float | None) -> bool:
 # -- the merge of what several sources saw --------------------------------------------
 
 
-class _Found:
+class Found:
     """Entries so far, indexed by USB port path so a later source adds to an
     entry instead of repeating it."""
 
@@ -304,6 +330,7 @@ class _Found:
         self.usb_backend = usb_backend
         self.comports = comports
         self.by_port: dict[str, DeviceEntry] = {}
+        self.listers: dict[str, Lister] = {}
 
     def add(self, entry: DeviceEntry, port: str | None) -> None:
         self.result.devices.append(entry)
@@ -331,36 +358,7 @@ def _fill(
 # -- the sources ----------------------------------------------------------------------
 
 
-def _ueye(found: _Found) -> None:
-    from .base import DeviceError
-    from .ueye.api import get_api
-    from .ueye.camera import list_cameras
-
-    try:
-        api = get_api()
-        cameras = list_cameras(api)
-    except DeviceError as exc:
-        found.result.unavailable["ueye"] = str(exc)
-        return
-    for cam in cameras:
-        found.add(
-            DeviceEntry(
-                kind="ueye",
-                vendor=VENDORS[0x1409],
-                model=cam.model,
-                serial=cam.serial,
-                address={
-                    "camera_id": cam.camera_id,
-                    "device_id": cam.device_id,
-                    "in_use": cam.in_use,
-                    "library": api.path,
-                },
-            ),
-            None,
-        )
-
-
-def _serial_ports(found: _Found) -> None:
+def _serial_ports(found: Found) -> None:
     """Trigger boards by their serial ports (pyserial)."""
     comports = found.comports
     if comports is None:
@@ -389,7 +387,7 @@ def _serial_ports(found: _Found) -> None:
         )
 
 
-def _video4linux(found: _Found) -> None:
+def _video4linux(found: Found) -> None:
     """UVC nodes from sysfs, one entry per USB device (a UVC camera has a
     capture node, index 0, and on newer kernels a metadata node beside it)."""
     root = found.sysfs.resolve()  # the nodes' links resolve to real paths: compare like with like
@@ -442,7 +440,7 @@ def _video4linux(found: _Found) -> None:
             assert usb is not None  # no modalias and no USB device: left out above
             vid, pid = usb.vid, usb.pid
         what = known_usb(vid, pid) if vid is not None and pid is not None else None
-        kind = what.kind if what and what.kind in ("zed", "capture_card") else "uvc"
+        kind = what.kind if what and what.uvc else "uvc"
         model = what.model if what and kind != "uvc" else ((usb and usb.product) or name)
         warnings = [what.warning] if what and what.warning else []
         speed = usb.speed_mbps if usb else None
@@ -457,7 +455,7 @@ def _video4linux(found: _Found) -> None:
         address["speed_mbps"] = speed
         vendor = (
             _vendor(vid)
-            if vid in VENDORS
+            if vid in vendor_names()
             else (usb and usb.manufacturer) or (_vendor(vid) if vid is not None else "-")
         )
         found.add(
@@ -470,7 +468,7 @@ def _video4linux(found: _Found) -> None:
 _LIBUSB_SPEED = {1: 1.5, 2: 12.0, 3: 480.0, 4: 5000.0, 5: 10000.0}
 
 
-def _usb(found: _Found) -> None:
+def _usb(found: Found) -> None:
     """The known USB ids through pyusb, enumerated from libusb's cache."""
     try:
         import usb.core
@@ -486,10 +484,13 @@ def _usb(found: _Found) -> None:
         found.result.unavailable["usb"] = f"libusb could not list devices: {exc}"
         return
 
-    sdk_ok = "ueye" not in found.result.unavailable
-    sdk_serials = {e.serial: e for e in found.result.devices if e.kind == "ueye" and e.serial}
-    sdk_unmatched = sum(1 for e in found.result.devices if e.kind == "ueye" and e.serial is None)
-    ueye_unknown: list[DeviceEntry] = []
+    # the kinds a family's SDK listed: libusb's devices of those kinds are
+    # matched to its entries by serial, and one it does not list is warned about
+    sdks = {
+        lister.kind: _SdkBooks(lister, found)
+        for lister in found.listers.values()
+        if lister.sdk is not None
+    }
 
     for dev in devices:
         vid, pid = int(dev.idVendor), int(dev.idProduct)
@@ -517,9 +518,10 @@ def _usb(found: _Found) -> None:
             "usb_address": dev.address,
             "speed_mbps": speed,
         }
+        sdk = sdks.get(what.kind)
         same = found.at(port)
-        if same is None and what.kind == "ueye" and serial in sdk_serials:
-            same = sdk_serials[serial]
+        if same is None and sdk is not None and serial in sdk.serials:
+            same = sdk.serials[serial]
         if same is not None:
             _fill(same, serial, address, warnings)
             if same.path is None:
@@ -533,23 +535,36 @@ def _usb(found: _Found) -> None:
             entry.warnings.append(
                 "no serial port for this board: is its driver (cdc_acm, ch341, ftdi_sio) loaded?"
             )
-        if what.kind == "ueye" and sdk_ok:
+        if sdk is not None and sdk.ok:
             if serial is None:
-                ueye_unknown.append(entry)
+                sdk.unknown.append(entry)
                 continue
-            entry.warnings.append("the uEye SDK does not list this camera")
+            entry.warnings.append(sdk.not_listed)
         found.add(entry, port)
 
-    # uEye cameras whose USB serial sysfs does not show: the SDK's list names them
+    # devices whose USB serial sysfs does not show: the SDK's list names them
     # already, so only the ones beyond its count are news
-    sdk_count = len(sdk_serials) + sdk_unmatched
-    for entry in ueye_unknown[sdk_count:]:
-        entry.warnings.append("the uEye SDK does not list this camera")
-        found.add(entry, entry.address.get("usb_port"))
+    for sdk in sdks.values():
+        for entry in sdk.unknown[sdk.listed :]:
+            entry.warnings.append(sdk.not_listed)
+            found.add(entry, entry.address.get("usb_port"))
 
 
-SOURCES: dict[str, Callable[[_Found], None]] = {
-    "ueye": _ueye,
+class _SdkBooks:
+    """What a family's SDK listed of its kind, for libusb's devices to meet."""
+
+    def __init__(self, lister: Lister, found: Found) -> None:
+        mine = [e for e in found.result.devices if e.kind == lister.kind]
+        self.ok = lister.name not in found.result.unavailable
+        self.serials = {e.serial: e for e in mine if e.serial}
+        self.listed = len(mine)
+        self.unknown: list[DeviceEntry] = []
+        self.not_listed = f"the {lister.sdk} does not list this camera"
+
+
+#: the sources common to every family, asked after the families' own listers
+#: (an entry here of a lister's name replaces it: a test's stub SDK)
+SOURCES: dict[str, Callable[[Found], None]] = {
     "serial": _serial_ports,
     "video4linux": _video4linux,
     "usb": _usb,
@@ -568,13 +583,15 @@ def discover(
     ``sysfs``, ``usb_backend`` and ``comports`` replace :data:`SYSFS_ROOT`,
     :data:`USB_BACKEND` and :data:`COMPORTS` for this call (read when it starts)."""
     result = Discovery()
-    found = _Found(
+    found = Found(
         result,
         SYSFS_ROOT if sysfs is None else sysfs,
         USB_BACKEND if usb_backend is None else usb_backend,
         COMPORTS if comports is None else comports,
     )
-    for name, source in SOURCES.items():
+    found.listers = listers()
+    sources = {**{name: lister.run for name, lister in found.listers.items()}, **SOURCES}
+    for name, source in sources.items():
         try:
             source(found)
         except Exception as exc:  # one source's bug must not hide the others' devices

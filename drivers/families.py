@@ -339,6 +339,14 @@ def _ensure_loaded() -> None:
                 )
 
 
+def registered_families() -> list[RigFamily]:
+    """Every registered family once, in registration order (the built-in
+    ones first)."""
+    _ensure_loaded()
+    with _load_lock:
+        return list({id(f): f for f in _families.values()}.values())
+
+
 def rig_kinds() -> list[str]:
     """The rig kinds some family builds, sorted."""
     _ensure_loaded()

@@ -50,6 +50,7 @@ from .base import (
     Frame,
 )
 from .config import RigFields, Views
+from .discovery import UsbKnown
 from .families import RigParts
 from .uvc import Fourcc, UVCCamera, is_replay, probe_size
 
@@ -350,6 +351,9 @@ def pairing_params(cams: PanoramicPairCameras) -> dict[str, Any]:
     return params
 
 
+MAGEWELL = 0x2935
+
+
 class PanoramicFamily:
     """Builds ``kind: panoramic_pair`` rigs: two band-cropped captures, the
     first of the layout (``top``/``left``) as the pair's left view, paired on
@@ -357,6 +361,12 @@ class PanoramicFamily:
 
     kinds = ("panoramic_pair",)
     config_models: ClassVar = {"panoramic_pair": PanoramicPairFields}
+    # its devices, for rigsync devices: the HDMI -> UVC capture cards the cameras
+    # come through (their video nodes are listed as capture cards)
+    usb_vendors: ClassVar = {MAGEWELL: "Magewell"}
+    usb_devices: ClassVar = {
+        (MAGEWELL, None): UsbKnown("capture_card", "USB Capture", usb3=True, uvc=True)
+    }
 
     def build(self, config: Any) -> RigParts:
         name = config.name

@@ -29,6 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationInfo, 
 
 from .base import CameraInfo, DeviceConfigError, DeviceNotFound
 from .config import RigFields, Views
+from .discovery import UsbKnown
 from .families import CalibrationSource, RigParts
 from .uvc import SYSFS_V4L, UVCCamera, is_replay, probe_size
 from .zed_modes import ZED_MODES, ZedMode
@@ -223,12 +224,37 @@ class ZedCamera(UVCCamera):
         return base
 
 
+STEREOLABS = 0x2B03
+_OLD_FIRMWARE = (
+    "old ZED firmware (product {pid:04x}): zed-open-capture and rigsync refuse it; "
+    "update it with ZED Explorer"
+)
+
+
 class ZedFamily:
     """Builds ``kind: zed`` rigs: one :class:`ZedCamera` as the ``stereo``
     source, paired by construction (``side_by_side``)."""
 
     kinds = ("zed",)
     config_models: ClassVar = {"zed": ZedFields}
+    # its devices, for rigsync devices: a ZED is a UVC device (its video node is
+    # listed as a zed), its IMU a second USB device
+    usb_vendors: ClassVar = {STEREOLABS: "Stereolabs"}
+    usb_devices: ClassVar = {
+        (STEREOLABS, 0xF582): UsbKnown("zed", "ZED", usb3=True, uvc=True),
+        (STEREOLABS, 0xF682): UsbKnown("zed", "ZED Mini", usb3=True, uvc=True),
+        (STEREOLABS, 0xF780): UsbKnown("zed", "ZED 2", usb3=True, uvc=True),
+        (STEREOLABS, 0xF880): UsbKnown("zed", "ZED 2i", usb3=True, uvc=True),
+        (STEREOLABS, 0xF580): UsbKnown(
+            "zed", "ZED", usb3=True, warning=_OLD_FIRMWARE.format(pid=0xF580), uvc=True
+        ),
+        (STEREOLABS, 0xF680): UsbKnown(
+            "zed", "ZED Mini", usb3=True, warning=_OLD_FIRMWARE.format(pid=0xF680), uvc=True
+        ),
+        (STEREOLABS, 0xF681): UsbKnown("zed_sensors", "ZED Mini sensors (IMU)"),
+        (STEREOLABS, 0xF781): UsbKnown("zed_sensors", "ZED 2 sensors (IMU)"),
+        (STEREOLABS, 0xF881): UsbKnown("zed_sensors", "ZED 2i sensors (IMU)"),
+    }
 
     def build(self, config: Any) -> RigParts:
         name = config.name

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-from ..base import DeviceNotFound, Trigger
+from ..base import DeviceError, DeviceNotFound, Trigger
 from ..config import UEyePairFields
+from ..discovery import DeviceEntry, Found, Lister, UsbKnown
 from ..families import CalibrationSource, RigParts, open_trigger
 from . import api as api_mod
 from . import wiring
@@ -24,9 +25,52 @@ from .camera import UEyeCamera
 READOUT_MS = 8.0  # 752x480 at the UAV rig's 20 MHz pixel clock, plus USB transfer
 
 
+IDS = 0x1409
+
+
+def list_ueye(found: Found) -> None:
+    """The uEye SDK's camera list (``rigsync devices``), when its library is present."""
+    from .camera import list_cameras
+
+    try:
+        api = api_mod.get_api()
+        cameras = list_cameras(api)
+    except DeviceError as exc:
+        found.result.unavailable["ueye"] = str(exc)
+        return
+    for cam in cameras:
+        found.add(
+            DeviceEntry(
+                kind="ueye",
+                vendor=UEyeFamily.usb_vendors[IDS],
+                model=cam.model,
+                serial=cam.serial,
+                address={
+                    "camera_id": cam.camera_id,
+                    "device_id": cam.device_id,
+                    "in_use": cam.in_use,
+                    "library": api.path,
+                },
+            ),
+            None,
+        )
+
+
 class UEyeFamily:
     kinds = ("ueye_pair",)
     config_models: ClassVar = {"ueye_pair": UEyePairFields}
+    # its devices, for rigsync devices
+    usb_vendors: ClassVar = {IDS: "IDS Imaging Development Systems"}
+    usb_devices: ClassVar = {
+        (IDS, 0x1000): UsbKnown(
+            "ueye",
+            "uEye camera (starter firmware)",
+            warning="uEye camera without its firmware (product 1000): the uEye SDK's USB daemon "
+            "(ueyeusbd) loads it; is the daemon running?",
+        ),
+        (IDS, None): UsbKnown("ueye", "uEye camera"),
+    }
+    listers: ClassVar = (Lister("ueye", "ueye", list_ueye, sdk="uEye SDK"),)
 
     def build(self, config: Any) -> RigParts:
         name = config.name

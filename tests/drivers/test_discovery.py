@@ -377,7 +377,7 @@ def test_the_ueye_sdk_list_absorbs_the_usb_entry_of_the_same_camera(
             found.add(
                 discovery.DeviceEntry(
                     "ueye",
-                    discovery.VENDORS[0x1409],
+                    discovery.vendor_names()[0x1409],
                     cam.model,
                     cam.serial,
                     {"camera_id": cam.camera_id},
