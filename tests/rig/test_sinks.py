@@ -202,3 +202,31 @@ def test_settings_go_to_the_sinks_with_every_change() -> None:
             60,
             "the new matcher in a settings snapshot",
         )
+
+
+def test_the_udp_sink_sends_each_obstacle_report_as_a_datagram() -> None:
+    import json
+    import socket
+
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.settimeout(120)
+    port = receiver.getsockname()[1]
+    config = SimRig(
+        name="udp",
+        kind="sim",
+        obstacles={"enabled": True},
+        sinks=[{"kind": "udp", "address": f"127.0.0.1:{port}"}],
+    )
+    rig = ManagedRig(config, wall_offset_ns=0)
+    rig.start()
+    try:
+        doc = json.loads(receiver.recv(65536))
+        assert doc["rig"] == "udp" and isinstance(doc["obstacles"], list)
+        assert doc["stamp"]["sec"] > 0
+        (books,) = [s for s in rig.sink_status() if s["kind"] == "udp"]
+        assert books["errors"] == 0
+    finally:
+        rig.stop()
+        receiver.close()
+    assert [s["closed"] for s in rig.sink_status() if s["kind"] == "udp"] == [True]
