@@ -856,8 +856,8 @@ class ManagedRig:
         """Runs in trigger order: the result goes to every sink (the newest-result
         store first, so a reader woken by another sink finds it there)."""
         latest = RigResult(
-            pair.seq,
-            result.stamp_ns,
+            int(pair.seq),
+            int(result.stamp_ns),
             result,
             rig=self.name,
             calibration=None if self._panoramic else self.calibration,
