@@ -138,7 +138,8 @@ def _resolve_size(
 ) -> tuple[int, int]:
     """The file's size wins only if it agrees with the images': a calibration made at
     another resolution would rectify wrongly without any other symptom."""
-    if from_file is None and given is None:
+    size = from_file or given
+    if size is None:
         raise CalibrationFileError(
             path,
             "image size",
@@ -151,7 +152,7 @@ def _resolve_size(
             key,
             f"expected {given[0]}x{given[1]} (the images), got {from_file[0]}x{from_file[1]}",
         )
-    return from_file or given  # type: ignore[return-value]
+    return size
 
 
 def _check_camera_matrix(path: Path, key: str, K: np.ndarray) -> None:
@@ -758,10 +759,13 @@ def zed_resolution(resolution: str | int | tuple[int, int]) -> str:
                 f"ZED resolution must be one of {', '.join(ZED_RESOLUTIONS)}, got {resolution!r}"
             )
         return name
+    height: int | None
     if isinstance(resolution, int):
         width, height = resolution, None
     else:
-        width, height = given_image_size(resolution)  # type: ignore[misc]
+        size = given_image_size(resolution)
+        assert size is not None  # only image_size None gives None
+        width, height = size
     for name, (w, h) in ZED_RESOLUTIONS.items():
         if w == width and (height is None or h == height):
             return name

@@ -61,7 +61,9 @@ class FeatureMatcher:
         self.params = params
         self.Q = np.asarray(Q, dtype=np.float64)
         if params.features == "orb":
-            self._detector: cv2.Feature2D = cv2.ORB.create(nfeatures=params.n_features, fastThreshold=10)
+            self._detector: cv2.Feature2D = cv2.ORB.create(
+                nfeatures=params.n_features, fastThreshold=10
+            )
             self._norm = cv2.NORM_HAMMING
         else:
             self._detector = cv2.SIFT.create(nfeatures=params.n_features)

@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from rigsync.calibration.io import load_any
@@ -78,7 +78,7 @@ class Result:
             full = np.full((h, w), np.nan, dtype=np.float32)
             full[y : y + rh, x : x + rw] = band
             self._cache[key] = full
-        return self._cache[key]  # type: ignore[return-value]
+        return cast(np.ndarray, self._cache[key])  # _cache: one type per key
 
     @property
     def disparity(self) -> np.ndarray:
@@ -105,7 +105,7 @@ class Result:
             self._cache["organized_cloud"] = organized_cloud(
                 self.depth_roi, r.fx, r.fy, r.cx - x, r.cy - y
             )
-        return self._cache["organized_cloud"]  # type: ignore[return-value]
+        return cast(np.ndarray, self._cache["organized_cloud"])
 
     def rectified(self) -> tuple[np.ndarray, np.ndarray]:
         """Both views fully rectified (computed on first request); rigs without
@@ -115,7 +115,7 @@ class Result:
             self._cache["rectified"] = (
                 self._rectifier.rectify(*self.raw) if self._rectifier is not None else self.raw
             )
-        return self._cache["rectified"]  # type: ignore[return-value]
+        return cast(tuple[np.ndarray, np.ndarray], self._cache["rectified"])
 
 
 class Pipeline:

@@ -17,8 +17,8 @@ import time
 import weakref
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
-from typing import Any, Protocol, Self, runtime_checkable
+from dataclasses import Field, dataclass, field, fields
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 
@@ -94,6 +94,9 @@ class CounterGroup:
     :meth:`as_dict` gives a consistent copy of all of them.
     """
 
+    if TYPE_CHECKING:  # what the dataclass a group is gives it (for fields())
+        __dataclass_fields__: ClassVar[dict[str, Field[Any]]]
+
     def __post_init__(self) -> None:
         self._counter_lock = threading.Lock()
 
@@ -108,7 +111,7 @@ class CounterGroup:
 
     def as_dict(self) -> dict[str, Any]:
         with self._counter_lock:
-            return {f.name: getattr(self, f.name) for f in fields(self)}  # type: ignore[arg-type]
+            return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 #: how long the interpreter's exit waits, in all, for threads a stop gave up on

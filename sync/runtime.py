@@ -119,7 +119,7 @@ class RuntimeCounters(CounterGroup):
 
 
 @dataclass
-class _Run:
+class _Run(Generic[R]):
     """What one ``start()`` .. ``stop()`` owns. A thread that outlives its
     ``stop()`` keeps its own run, so it can neither resume with the next
     ``start()`` nor take that run's frames, pairs or publishing slots."""
@@ -132,7 +132,7 @@ class _Run:
     publish_lock: threading.Lock = field(default_factory=threading.Lock)
     dispatched: int = 0
     published: int = 0
-    done: dict[int, tuple[StereoPair, object]] = field(default_factory=dict)
+    done: dict[int, tuple[StereoPair, R | _Failed]] = field(default_factory=dict)
 
 
 class RigRuntime(Generic[R]):
@@ -203,7 +203,7 @@ class RigRuntime(Generic[R]):
         self.last_pair_at: float | None = None
         self.last_pulse_at: float | None = None  # monotonic time of the last trigger pulse
         self._running = threading.Event()
-        self._run: _Run | None = None
+        self._run: _Run[R] | None = None
         self._stuck: list[threading.Thread] = []
         self._lock = threading.Lock()
         # failed pairs in a row, in publishing order (written under the run's publish lock)
@@ -256,7 +256,7 @@ class RigRuntime(Generic[R]):
             return
         if self.mirror is not None:
             self.mirror.reset()  # a reopened camera starts from its configured gain
-        run = _Run(
+        run: _Run[R] = _Run(
             frames=queue.Queue(maxsize=self.queue_size),
             # two pairs per worker absorb a hiccup (a GC pause, a slow frame) without a drop
             pairs=queue.Queue(maxsize=2 * max(1, self.workers)),
@@ -266,7 +266,7 @@ class RigRuntime(Generic[R]):
         self._finished_at = self._first_pair_at = None
         self._running.set()
         self.started_at = time.monotonic()
-        targets: list[tuple[str, str, Callable[[_Run], None]]] = [
+        targets: list[tuple[str, str, Callable[[_Run[R]], None]]] = [
             *(
                 (f"{self.name}-process-{i}", "process", self._process_step)
                 for i in range(self.workers)
@@ -285,10 +285,12 @@ class RigRuntime(Generic[R]):
             self._spawn(run, f"{self.name}-trigger", "trigger", self._trigger_step)
         log.info("rig %s: started", self.name)
 
-    def _capture_for(self, key: str) -> Callable[[_Run], None]:
+    def _capture_for(self, key: str) -> Callable[[_Run[R]], None]:
         return lambda r: self._capture_step(r, key)
 
-    def _spawn(self, run: _Run, thread_name: str, stage: str, step: Callable[[_Run], None]) -> None:
+    def _spawn(
+        self, run: _Run[R], thread_name: str, stage: str, step: Callable[[_Run[R]], None]
+    ) -> None:
         t = threading.Thread(
             target=self._loop, args=(run, stage, step), name=thread_name, daemon=True
         )
@@ -367,7 +369,7 @@ class RigRuntime(Generic[R]):
                 return
             time.sleep(0.01)
 
-    def _loop(self, run: _Run, stage: str, step: Callable[[_Run], None]) -> None:
+    def _loop(self, run: _Run[R], stage: str, step: Callable[[_Run[R]], None]) -> None:
         """Run ``step`` until stopped; nothing it raises ends the thread."""
         while not run.stop.is_set():
             try:
@@ -490,7 +492,7 @@ class RigRuntime(Generic[R]):
         }
 
     # -- device handling -----------------------------------------------------------
-    def _ensure(self, run: _Run, key: str, device: Camera | Trigger) -> bool:
+    def _ensure(self, run: _Run[R], key: str, device: Camera | Trigger) -> bool:
         """Open and start ``device`` if it is not; False (and degraded) on failure."""
         health = self.health[key]
         if health.state == "ok":
@@ -511,7 +513,7 @@ class RigRuntime(Generic[R]):
         health.state = "ok"
         return True
 
-    def _failed(self, run: _Run, key: str, device: Camera | Trigger, exc: Exception) -> None:
+    def _failed(self, run: _Run[R], key: str, device: Camera | Trigger, exc: Exception) -> None:
         """A device call failed: close the device, retry in ``retry_s``. An
         exception that is not a :class:`DeviceError` (a driver bug) is also
         logged with its traceback and counted as an error of the stage."""
@@ -536,7 +538,7 @@ class RigRuntime(Generic[R]):
             device.close()
         run.stop.wait(self.retry_s)
 
-    def _capture_step(self, run: _Run, side: str) -> None:
+    def _capture_step(self, run: _Run[R], side: str) -> None:
         camera = self.cameras[side]
         if not self._ensure(run, side, camera):
             return
@@ -557,7 +559,7 @@ class RigRuntime(Generic[R]):
         for side in ("left", "right") if item[0] == BOTH else (item[0],):
             self.counters.add(f"queue_drops_{side}")
 
-    def _trigger_step(self, run: _Run) -> None:
+    def _trigger_step(self, run: _Run[R]) -> None:
         assert self.trigger is not None
         if not self._ensure(run, "trigger", self.trigger):
             return
@@ -573,7 +575,7 @@ class RigRuntime(Generic[R]):
         self.last_pulse_at = time.monotonic()
 
     # -- pairing and processing ------------------------------------------------------
-    def _pair_step(self, run: _Run) -> None:
+    def _pair_step(self, run: _Run[R]) -> None:
         try:
             side, frame = run.frames.get(timeout=0.05)
         except queue.Empty:
@@ -584,7 +586,7 @@ class RigRuntime(Generic[R]):
         for pair in pairs:
             self._emit(run, pair)
 
-    def _emit(self, run: _Run, pair: StereoPair) -> None:
+    def _emit(self, run: _Run[R], pair: StereoPair) -> None:
         self.last_pair_at = time.monotonic()
         if self._first_pair_at is None:
             self._first_pair_at = self.last_pair_at
@@ -610,7 +612,7 @@ class RigRuntime(Generic[R]):
         else:
             self.errors.ok("gain")
 
-    def _process_step(self, run: _Run) -> None:
+    def _process_step(self, run: _Run[R]) -> None:
         with run.dispatch_lock:
             try:
                 pair = run.pairs.get(timeout=0.2)
@@ -618,7 +620,7 @@ class RigRuntime(Generic[R]):
                 return
             k = run.dispatched
             run.dispatched += 1
-        result: object = _Failed("compute did not return")
+        result: R | _Failed = _Failed("compute did not return")
         try:
             result = self.compute(pair)
         except Exception as exc:
@@ -629,7 +631,7 @@ class RigRuntime(Generic[R]):
         finally:  # slot k is always filled, or publishing would wait for it forever
             self._finish(run, k, pair, result)
 
-    def _finish(self, run: _Run, k: int, pair: StereoPair, result: object) -> None:
+    def _finish(self, run: _Run[R], k: int, pair: StereoPair, result: R | _Failed) -> None:
         """Publish every result that is next in dispatch (= trigger) order."""
         with run.publish_lock:
             run.done[k] = (pair, result)
@@ -640,7 +642,7 @@ class RigRuntime(Generic[R]):
                     self._pair_outcome(ok=False, error=done.error)
                     continue
                 try:
-                    self.publish(done_pair, done)  # type: ignore[arg-type]
+                    self.publish(done_pair, done)
                 except Exception as exc:
                     self.counters.add("publish_errors")
                     self.errors.record("publish", exc)

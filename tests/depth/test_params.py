@@ -62,9 +62,13 @@ def test_defaults_are_fresh_copies_and_partial_blocks_merge_over_them() -> None:
     assert (merged.algorithm, merged.block_size, merged.num_disparities) == ("bm", 21, 128)
 
 
-def test_unknown_kinds_are_named() -> None:
-    with pytest.raises(ValueError, match=r"rig kind 'stereo' has no matcher defaults \(kinds: "):
+def test_unknown_presets_and_kinds_are_named_with_those_there_are() -> None:
+    with pytest.raises(
+        ValueError, match=r"no matcher preset 'stereo' \(presets: uav, zed, panoramic\)"
+    ):
         matcher_preset("stereo")
+    with pytest.raises(ValueError, match=r"rig kind 'stereo' has no family \(kinds: .*sim"):
+        kind_matcher_defaults("stereo")
 
 
 def test_the_old_names_are_the_same_values() -> None:
