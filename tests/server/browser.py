@@ -8,10 +8,12 @@ missing a test skips with the reason, except under ``CI=true``, where it fails.
 
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -38,10 +40,26 @@ def require_browser() -> None:
         pytest.skip(reason)
 
 
+def short_runtime_dir() -> str:
+    """A folder of the browser's own under a short path. Chromium puts its
+    singleton socket under ``TMPDIR``, and a Unix socket's path has at most
+    108 bytes: a ``TMPDIR`` inside a deep checkout fails with "Socket path too
+    long". Removed when the tests end."""
+    for base in ("/tmp", "/var/tmp", tempfile.gettempdir()):
+        if len(base) < 32 and os.path.isdir(base) and os.access(base, os.W_OK | os.X_OK):
+            break
+    folder = tempfile.mkdtemp(prefix="rigsync-chromium-", dir=base)
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return folder
+
+
 def launch(playwright: Any) -> Any:
-    """Headless Chromium from the system (root needs ``--no-sandbox``)."""
+    """Headless Chromium from the system (root needs ``--no-sandbox``), with a
+    short runtime folder of its own (:func:`short_runtime_dir`)."""
     return playwright.chromium.launch(
-        executable_path=shutil.which("chromium"), args=["--no-sandbox"]
+        executable_path=shutil.which("chromium"),
+        args=["--no-sandbox"],
+        env={**os.environ, "TMPDIR": short_runtime_dir()},
     )
 
 
