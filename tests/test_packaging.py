@@ -17,6 +17,7 @@ import pkgutil
 import shutil
 import subprocess
 import sys
+import tempfile
 import tomllib
 from collections.abc import Iterator
 from pathlib import Path
@@ -28,7 +29,7 @@ from rigsync.cli.main import app
 
 REPO = Path(__file__).resolve().parents[1]
 # the folders, as rigsync.*
-PACKAGES = ("calibration", "client", "depth", "drivers", "server", "sync", "udev")
+PACKAGES = ("calibration", "cli", "client", "depth", "drivers", "rig", "server", "sync", "udev")
 PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())
 
 
@@ -45,7 +46,7 @@ def source_modules() -> set[str]:
 
 
 def walked_modules() -> Iterator[str]:
-    """Every module of the five packages, found and imported as Python finds them."""
+    """Every module of the packages, found and imported as Python finds them."""
 
     def onerror(name: str) -> None:
         raise ImportError(f"cannot import {name}")
@@ -79,7 +80,7 @@ def test_every_package_folder_is_in_the_wheel_list() -> None:
 
 
 def imported_names() -> dict[str, str]:
-    """The top-level name of every absolute import in the five packages, those inside
+    """The top-level name of every absolute import in the packages, those inside
     functions included (``import httpx`` in the one command that needs it), with a
     file that imports it; imports guarded by ``except ImportError`` are optional."""
 
@@ -127,9 +128,18 @@ def command_words() -> list[list[str]]:
 
 # -- the wheel in a fresh environment -----------------------------------------------------
 
-COPY_IGNORE = shutil.ignore_patterns(
+_IGNORE_NAMES = shutil.ignore_patterns(
     ".git", ".venv", "build", "dist", "*.egg-info", "__pycache__", ".*_cache", "*.whl"
 )
+
+
+def copy_ignore(folder: str, names: list[str]) -> set[str]:
+    """What the copy of the repository leaves out: build outputs, caches, and
+    the temporary folder where it lies inside the repository (a ``TMPDIR``
+    in the checkout: the copy would otherwise copy itself without end)."""
+    temp = Path(tempfile.gettempdir()).resolve()
+    skip = set(_IGNORE_NAMES(folder, names))
+    return skip | {name for name in names if (Path(folder) / name).resolve() == temp}
 
 
 def _run(args: list[str], cwd: Path, **kwargs: Any) -> subprocess.CompletedProcess[str]:
@@ -146,7 +156,7 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     repository and the runtime dependencies it declares, nothing else; returns its bin/."""
     root = tmp_path_factory.mktemp("wheel")
     src = root / "src"  # the build writes build/ and *.egg-info: not into the work tree
-    shutil.copytree(REPO, src, ignore=COPY_IGNORE)
+    shutil.copytree(REPO, src, ignore=copy_ignore)
     dist = root / "dist"
     built = _run(
         [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(dist), str(src)],

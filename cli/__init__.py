@@ -1,0 +1,1 @@
+"""The ``rigsync`` command and its subcommands (typer): ``rigsync.cli.main:app``."""
