@@ -402,15 +402,19 @@ BUILTIN_TRIGGERS: dict[str, str] = {
 }
 
 
-class _Table:
-    """Factories by name: the built-in ones and entry points of ``group``,
-    both imported when first asked for, and those registered in code."""
+class PluginTable:
+    """Factories by name: the built-in ones (``module:attribute``, read from
+    ``builtin`` as it is at each look-up), entry points of ``group`` (looked
+    for once, each loaded on first use) and those registered in code, which
+    win. The cameras' and triggers' tables here, the sinks' in
+    :mod:`rigsync.rig.sinks`."""
 
     def __init__(self, group: str, builtin: Mapping[str, str]) -> None:
         self.group = group
-        self.builtin = dict(builtin)
+        self.builtin = builtin
         self.registered: dict[str, Callable[..., Any]] = {}
         self._plugins: dict[str, metadata.EntryPoint] | None = None
+        self._loaded: dict[str, Callable[..., Any]] = {}
         self._lock = threading.Lock()
 
     def _entry_points(self) -> dict[str, metadata.EntryPoint]:
@@ -427,25 +431,26 @@ class _Table:
             return self._plugins
 
     def names(self) -> list[str]:
+        """Every name there is a factory for (entry points not loaded)."""
         return sorted({*self.builtin, *self._entry_points(), *self.registered})
 
     def get(self, name: str) -> Callable[..., Any] | None:
+        """The factory of ``name``, or None; a plugin that fails to load raises."""
         if name in self.registered:
             return self.registered[name]
         spec = self.builtin.get(name)
         if spec is not None:
-            factory = _load_builtin(spec)
-        else:
+            return _load_builtin(spec)
+        if name not in self._loaded:
             ep = self._entry_points().get(name)
             if ep is None:
                 return None
-            factory = ep.load()
-        self.registered.setdefault(name, factory)
-        return factory
+            self._loaded[name] = ep.load()
+        return self._loaded[name]
 
 
-_cameras = _Table(CAMERA_GROUP, BUILTIN_CAMERAS)
-_triggers = _Table(TRIGGER_GROUP, BUILTIN_TRIGGERS)
+_cameras = PluginTable(CAMERA_GROUP, BUILTIN_CAMERAS)
+_triggers = PluginTable(TRIGGER_GROUP, BUILTIN_TRIGGERS)
 
 
 def register_camera(driver: str, factory: CameraFactory) -> None:

@@ -28,15 +28,15 @@ WebSocket hub) are sinks too, run ``inline`` on the publishing thread: each
 
 from __future__ import annotations
 
-import importlib
 import logging
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from importlib import metadata
 from typing import Any, Protocol, runtime_checkable
+
+from rigsync.drivers.families import PluginTable
 
 log = logging.getLogger(__name__)
 
@@ -68,32 +68,24 @@ class Sink(Protocol):
 SinkFactory = Callable[[str, dict[str, Any]], Sink]
 
 
-def _entry_points() -> dict[str, metadata.EntryPoint]:
-    try:
-        return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
-    except Exception as exc:  # a broken installation must not take the rigs down
-        log.warning("sink plugins not searched: %s: %s", type(exc).__name__, exc)
-        return {}
+_table = PluginTable(ENTRY_POINT_GROUP, BUILTIN)
 
 
 def sink_kinds() -> list[str]:
     """Every sink kind a config may name: the built-in ones and those of
     installed packages (their entry points, not yet loaded)."""
-    return sorted({*BUILTIN, *_entry_points()})
+    return _table.names()
 
 
 def sink_factory(kind: str) -> SinkFactory:
     """The factory of ``kind``; ``LookupError`` naming the kinds there are."""
-    if kind in BUILTIN:
-        module, _, attr = BUILTIN[kind].partition(":")
-        return getattr(importlib.import_module(module), attr)
-    ep = _entry_points().get(kind)
-    if ep is None:
+    factory = _table.get(kind)
+    if factory is None:
         raise LookupError(
             f"no sink kind {kind!r} (installed: {', '.join(sink_kinds()) or 'none'}; a sink "
             f"package registers one under entry-point group {ENTRY_POINT_GROUP!r})"
         )
-    return ep.load()
+    return factory
 
 
 @dataclass

@@ -104,6 +104,6 @@ def test_the_trigger_config_refuses_ports_of_no_shape(port: str, match: str) -> 
 
 
 def test_with_nothing_registered_the_message_says_none(monkeypatch) -> None:
-    monkeypatch.setattr(registry, "_cameras", registry._Table("rigsync.none", {}))
+    monkeypatch.setattr(registry, "_cameras", registry.PluginTable("rigsync.none", {}))
     with pytest.raises(NoDriverError, match=r"no camera driver 'sim' \(available: none\)"):
         registry.open_camera("sim", "c")
