@@ -14,8 +14,8 @@ from rigsync.calibration.formats import atomic_write_bytes, atomic_write_text
 from rigsync.depth.depth import disparity_colour, to_millimetres
 from rigsync.depth.obstacles import hint_for
 from rigsync.depth.pipeline import Pipeline, nearest
-from rigsync.rig.config import ConfigError, load_config
-from rigsync.rig.pipelines import pipeline_from_files
+from rigsync.rig.config import ConfigError, _RigBase, load_config
+from rigsync.rig.pipelines import pipeline_for
 
 from .console import fail, fail_lines, line, print_json
 from .files import pair_or_fail
@@ -53,17 +53,20 @@ def check_out_folder(out: Path) -> None:
         raise fail(f"--out {out}: {parent} is not writable, expected a folder it can write to")
 
 
-def _check_config(path: Path, rig: str | None) -> None:
-    """``--config`` is held to the rules ``rigsync check-config`` and ``serve`` apply,
-    and ``--rig`` must name one of its rigs (or be left out when it has one)."""
+def _rig_of(path: Path, rig: str | None) -> _RigBase:
+    """The rig of ``--config`` the pair is processed as: the file is held to the
+    rules ``rigsync check-config`` and ``serve`` apply, and ``--rig`` must name
+    one of its rigs (or be left out when it has one)."""
     try:
-        names = [r.name for r in load_config(path).rigs]
+        rigs = load_config(path).rigs
     except ConfigError as exc:
         raise fail_lines([issue.format(exc.filename) for issue in exc.issues]) from None
+    names = [r.name for r in rigs]
     if rig is None and len(names) > 1:
         raise fail(f"--config {path} has rigs {', '.join(names)}: name one with --rig")
     if rig is not None and rig not in names:
         raise fail(f"--rig {rig!r}: not in --config {path}, expected one of {', '.join(names)}")
+    return rigs[names.index(rig) if rig is not None else 0]
 
 
 def _make_out_folder(out: Path) -> None:
@@ -117,11 +120,13 @@ def depth(
     disparity.png (JET) and .npy, depth.png (16-bit mm) and .npy (float32 m),
     scans.json and obstacles.json into --out."""
     check_out_folder(out)
-    if config is not None:
-        _check_config(config, rig)
+    chosen = _rig_of(config, rig) if config is not None else None
     images = pair_or_fail(left, right)
     try:
-        pipe = pipeline_from_files(calib, config, rig, obstacles=True)
+        if chosen is not None:
+            pipe = pipeline_for(calib, chosen, obstacles=True)
+        else:
+            pipe = Pipeline.from_files(calib, obstacles=True)
         res = pipe.process(*images)
     except ValueError as exc:
         raise fail(str(exc)) from None

@@ -241,7 +241,10 @@ class ManagedRig:
         # the sinks before the first pair: each gets every result, the settings first
         self.sinks = open_sinks(
             self.name,
-            [{**e.options(), **e.model_dump(exclude_none=True)} for e in self.config.sinks],
+            [
+                {**e.options(), "kind": e.kind, "name": e.name, "queue_size": e.queue_size}
+                for e in self.config.sinks
+            ],
         )
         self._offer_settings()
         self.runtime.start()
@@ -904,7 +907,6 @@ class ManagedRig:
         """The settings in force: cameras, trigger, matcher, ROI, scan and the
         calibration's source, as a recording keeps them."""
         cfg = self.config
-        calib = self.calibration
         return {
             "rig": self.name,
             "kind": cfg.kind,
@@ -914,10 +916,17 @@ class ManagedRig:
             "matcher": cfg.matcher.model_dump(mode="json"),
             "roi": list(cfg.roi) if cfg.roi is not None else None,
             "scan": cfg.scan.model_dump(mode="json"),
-            "calibration": (
-                str(cfg.calibration or calib.meta.get("source", "")) if calib is not None else None
-            ),
+            "calibration": self.calibration_source(),
         }
+
+    def calibration_source(self) -> str | None:
+        """Where the calibration in force came from: the config's file, else
+        what the calibration says of itself (exact geometry, an upload, a
+        factory file); None without one."""
+        calib = self.calibration
+        if calib is None:
+            return None
+        return str(self.config.calibration or calib.meta.get("source", ""))
 
     def health(self) -> dict[str, Any]:
         """A health snapshot: state, reason, rates, latency and the runtime's books."""

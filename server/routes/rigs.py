@@ -36,9 +36,7 @@ def calibration(rig: ManagedRig) -> dict[str, object]:
         "cx_px": r.cx,
         "cy_px": r.cy,
         "baseline_m": r.baseline_m,
-        "source": str(
-            rig.config.calibration or pipeline.rectifier.calibration.meta.get("source", "")
-        ),
+        "source": rig.calibration_source(),
     }
 
 
