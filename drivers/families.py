@@ -31,6 +31,7 @@ calibration side turns that into a ``StereoCalibration``.
 from __future__ import annotations
 
 import importlib
+import inspect
 import logging
 import threading
 from collections.abc import Callable, Mapping
@@ -40,6 +41,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, Protocol, get_args, runtime_checkable
 
 from .base import Camera, DeviceConfigError, NoDriverError, Trigger
+from .clock import REAL, Clock
 from .config import RigFields
 
 if TYPE_CHECKING:
@@ -167,6 +169,7 @@ class RigParts:
     cleanup: Callable[[], None] | None = None
     pairing_params: dict[str, Any] = field(default_factory=dict)
     processing: Literal["stereo", "panoramic"] = "stereo"
+    clock: Clock = REAL  # the devices' time (a sim world's); the runtime runs on it too
     _released: bool = field(default=False, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -375,11 +378,20 @@ def family_for(kind: str, *, rig: str | None = None) -> RigFamily:
     return family
 
 
-def build_rig(config: Any) -> RigParts:
+def build_rig(config: Any, clock: Clock | None = None) -> RigParts:
     """The parts of the rig ``config`` describes (its ``kind`` picks the
     family); nothing is opened. The caller opens the devices and calls
-    :meth:`RigParts.release` when the rig is done."""
-    return family_for(config.kind, rig=config.name).build(config)
+    :meth:`RigParts.release` when the rig is done. ``clock``: the time the
+    devices run on, for a family whose ``build`` takes a ``clock`` (the sim
+    family: a simulated clock in tests); real devices run on real time."""
+    family = family_for(config.kind, rig=config.name)
+    if clock is None:
+        return family.build(config)
+    if "clock" not in inspect.signature(family.build).parameters:
+        raise ValueError(
+            f"rig {config.name!r}: kind {config.kind!r} runs on real time only, got clock {clock!r}"
+        )
+    return family.build(config, clock=clock)  # type: ignore[call-arg]
 
 
 # -- cameras and triggers ---------------------------------------------------------------

@@ -37,8 +37,8 @@ from rigsync.depth.pipeline import Pipeline, Result
 from rigsync.drivers.base import (
     DeviceError,
     left_running,
-    now_ns,
 )
+from rigsync.drivers.clock import REAL, Clock
 from rigsync.drivers.families import RigParts, build_rig
 from rigsync.sync.gain import MirrorSettings
 from rigsync.sync.pairing import StereoPair
@@ -102,8 +102,20 @@ class ManagedRig:
     JOIN_S = 5.0
     MIN_INLIERS = 12  # feature matches a rectification figure needs
 
-    def __init__(self, config: _RigBase, wall_offset_ns: int, workers: int = 2) -> None:
+    def __init__(
+        self,
+        config: _RigBase,
+        wall_offset_ns: int,
+        workers: int = 2,
+        clock: Clock | None = None,
+    ) -> None:
+        """``clock``: the time the rig runs on (its devices', given to the family);
+        by default real time. A simulated clock runs a sim rig in tests."""
         self.config = config
+        self._clock_given = clock
+        self.clock = clock if clock is not None else REAL
+        if clock is not None:
+            wall_offset_ns = clock.time_ns() - clock.monotonic_ns()
         self.workers = workers
         self._local = threading.local()
         self.name = config.name
@@ -187,7 +199,8 @@ class ManagedRig:
 
     def _start(self) -> None:
         try:
-            parts = build_rig(self.config)  # the rig kind's family: nothing opened yet
+            # the rig kind's family: nothing opened yet
+            parts = build_rig(self.config, self._clock_given)
         except (DeviceError, ValueError) as exc:
             self.error = str(exc)
             log.error("rig %s: cannot start: %s", self.name, exc)
@@ -867,10 +880,10 @@ class ManagedRig:
             obstacle_report=self.obstacles,
             pair=pair,
         )
-        self._latency_ms.append((now_ns() - pair.stamp_ns) / 1e6)
+        self._latency_ms.append((self.clock.monotonic_ns() - pair.stamp_ns) / 1e6)
         for stage, ms in result.timings_ms.items():
             self._stage_ms.setdefault(stage, deque(maxlen=self.LATENCY_WINDOW)).append(ms)
-        self._result_times.append(time.monotonic())
+        self._result_times.append(self.clock.monotonic())
         for runner in (*self._attached, *self.sinks):
             runner.offer("write", latest)
         odometry = self.odometry
@@ -1032,7 +1045,7 @@ class ManagedRig:
 
     def output_fps(self) -> float | None:
         times = list(self._result_times)
-        if len(times) < 2 or time.monotonic() - times[-1] > 2.0:
+        if len(times) < 2 or self.clock.monotonic() - times[-1] > 2.0:
             return None
         return (len(times) - 1) / (times[-1] - times[0])
 

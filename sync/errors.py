@@ -19,6 +19,8 @@ import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
 
+from rigsync.drivers.clock import REAL, Clock
+
 log = logging.getLogger(__name__)
 
 
@@ -52,8 +54,9 @@ class ThreadErrors:
     FIRST_BACKOFF_S = 0.01
     MAX_BACKOFF_S = 1.0
 
-    def __init__(self, rig: str) -> None:
+    def __init__(self, rig: str, clock: Clock = REAL) -> None:
         self.rig = rig
+        self.clock = clock
         self._lock = threading.Lock()
         self._counts: dict[str, int] = {}
         self._last: ThreadError | None = None
@@ -64,7 +67,8 @@ class ThreadErrors:
         """Log and count ``exc`` (call from an ``except`` block); returns how
         long the calling loop should wait before its next try: 0 for a new
         error, growing while the same error repeats."""
-        err = ThreadError(stage, str(exc), type(exc).__name__, time.time(), time.monotonic())
+        c = self.clock
+        err = ThreadError(stage, str(exc), type(exc).__name__, c.time(), c.monotonic())
         with self._lock:
             self._counts[stage] = self._counts.get(stage, 0) + 1
             previous = self._last_by_stage.get(stage)
@@ -127,5 +131,5 @@ class ThreadErrors:
         return {
             "counts": counts,
             "total": sum(counts.values()),
-            "last": last.as_dict() if last is not None else None,
+            "last": last.as_dict(self.clock.monotonic()) if last is not None else None,
         }

@@ -60,6 +60,7 @@ from rigsync.drivers.base import (
     left_running,
     put_dropping_oldest,
 )
+from rigsync.drivers.clock import REAL, Clock
 
 from .errors import ThreadErrors
 from .gain import GainMirror, MirrorSettings
@@ -125,14 +126,13 @@ class _Run(Generic[R]):
     ``start()`` nor take that run's frames, pairs or publishing slots."""
 
     frames: queue.Queue[tuple[str, Frame]]
-    pairs: queue.Queue[StereoPair]
-    stop: threading.Event = field(default_factory=threading.Event)
+    pairs: queue.Queue[tuple[int, StereoPair]]  # numbered in trigger order
+    stop: threading.Event
     threads: list[threading.Thread] = field(default_factory=list)
-    dispatch_lock: threading.Lock = field(default_factory=threading.Lock)
     publish_lock: threading.Lock = field(default_factory=threading.Lock)
-    dispatched: int = 0
+    dispatched: int = 0  # written by the pairing thread only
     published: int = 0
-    done: dict[int, tuple[StereoPair, R | _Failed]] = field(default_factory=dict)
+    done: dict[int, tuple[StereoPair, R | _Failed | None]] = field(default_factory=dict)
 
 
 class RigRuntime(Generic[R]):
@@ -165,8 +165,10 @@ class RigRuntime(Generic[R]):
         queue_size: int = 16,
         join_timeout_s: float = 5.0,
         mirror: MirrorSettings | None = None,
+        clock: Clock = REAL,
     ) -> None:
         self.name = name
+        self.clock = clock  # the time of the stall limits, waits, backoff and the stamps' clock
         self.cameras: dict[str, Camera] = _sources(name, left, right, stereo, pairing)
         if pairing == "trigger" and trigger is None:
             raise ValueError(f"rig {name!r}: trigger pairing needs a trigger, got none")
@@ -198,7 +200,7 @@ class RigRuntime(Generic[R]):
         if trigger is not None:
             self.health["trigger"] = DeviceHealth(trigger.name)
         self.counters = RuntimeCounters()
-        self.errors = ThreadErrors(name)
+        self.errors = ThreadErrors(name, clock=clock)
         self.started_at: float | None = None
         self.last_pair_at: float | None = None
         self.last_pulse_at: float | None = None  # monotonic time of the last trigger pulse
@@ -215,7 +217,9 @@ class RigRuntime(Generic[R]):
         self._gain_retry_at = 0.0
         right_cam = self.cameras.get("right")
         self.mirror = (
-            GainMirror(right_cam, mirror) if gain_mirroring and right_cam is not None else None
+            GainMirror(right_cam, mirror, clock=clock.monotonic)
+            if gain_mirroring and right_cam is not None
+            else None
         )
 
     @classmethod
@@ -241,7 +245,7 @@ class RigRuntime(Generic[R]):
             pairing=parts.pairing,
             pairing_params=dict(parts.pairing_params),
             nominal_latency_ms=parts.nominal_latency_ms,
-            **kwargs,
+            **{"clock": parts.clock, **kwargs},
         )
 
     @property
@@ -256,16 +260,18 @@ class RigRuntime(Generic[R]):
             return
         if self.mirror is not None:
             self.mirror.reset()  # a reopened camera starts from its configured gain
+        clock = self.clock
         run: _Run[R] = _Run(
-            frames=queue.Queue(maxsize=self.queue_size),
+            frames=clock.queue(self.queue_size),
             # two pairs per worker absorb a hiccup (a GC pause, a slow frame) without a drop
-            pairs=queue.Queue(maxsize=2 * max(1, self.workers)),
+            pairs=clock.queue(2 * max(1, self.workers)),
+            stop=clock.event(),
         )
         self._run = run
         self._failing_pairs, self._failing_since, self._failing_error = 0, None, None
         self._finished_at = self._first_pair_at = None
         self._running.set()
-        self.started_at = time.monotonic()
+        self.started_at = clock.monotonic()
         targets: list[tuple[str, str, Callable[[_Run[R]], None]]] = [
             *(
                 (f"{self.name}-process-{i}", "process", self._process_step)
@@ -277,12 +283,13 @@ class RigRuntime(Generic[R]):
                 for key in self.cameras
             ),
         ]
-        for thread_name, stage, step in targets:
-            self._spawn(run, thread_name, stage, step)
-        if self.trigger is not None:
-            # the trigger starts once the cameras listen, so no first pulse is wasted
-            self._wait_cameras_open(timeout=5.0)
-            self._spawn(run, f"{self.name}-trigger", "trigger", self._trigger_step)
+        with clock.held():  # simulated time stands still until all have started
+            for thread_name, stage, step in targets:
+                self._spawn(run, thread_name, stage, step)
+            if self.trigger is not None:
+                # the trigger starts once the cameras listen, so no first pulse is wasted
+                self._wait_cameras_open(timeout=5.0)
+                self._spawn(run, f"{self.name}-trigger", "trigger", self._trigger_step)
         log.info("rig %s: started", self.name)
 
     def _capture_for(self, key: str) -> Callable[[_Run[R]], None]:
@@ -291,9 +298,7 @@ class RigRuntime(Generic[R]):
     def _spawn(
         self, run: _Run[R], thread_name: str, stage: str, step: Callable[[_Run[R]], None]
     ) -> None:
-        t = threading.Thread(
-            target=self._loop, args=(run, stage, step), name=thread_name, daemon=True
-        )
+        t = self.clock.thread(self._loop, args=(run, stage, step), name=thread_name)
         t.start()
         run.threads.append(t)
 
@@ -363,6 +368,7 @@ class RigRuntime(Generic[R]):
         return [t.name for t in run.threads if t.is_alive()] if run is not None else []
 
     def _wait_cameras_open(self, timeout: float) -> None:
+        """Opening takes real time (and no simulated time: the clock is held)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and self._running.is_set():
             if all(self.health[s].state != "closed" for s in self.cameras):
@@ -377,7 +383,7 @@ class RigRuntime(Generic[R]):
             except Exception as exc:
                 delay = self.errors.record(stage, exc)
                 if delay > 0.0:
-                    run.stop.wait(delay)
+                    self.clock.wait(run.stop, delay)
             else:
                 self.errors.ok(stage)
 
@@ -395,7 +401,7 @@ class RigRuntime(Generic[R]):
     def _assess(self) -> tuple[RigState, str | None]:
         if not self._running.is_set():
             return RigState.STOPPED, None
-        now = time.monotonic()
+        now = self.clock.monotonic()
         assert self.started_at is not None
         since_start = now - self.started_at
         bad = [(key, h) for key, h in self.health.items() if h.state != "ok"]
@@ -463,7 +469,7 @@ class RigRuntime(Generic[R]):
 
     def _with_last_error(self, reason: str, within_s: float) -> str:
         last = self.errors.last
-        if last is not None and time.monotonic() - last.at_monotonic <= within_s:
+        if last is not None and self.clock.monotonic() - last.at_monotonic <= within_s:
             return f"{reason}; last error in {last.stage}: {last.type}: {last.error}"
         return reason
 
@@ -481,7 +487,7 @@ class RigRuntime(Generic[R]):
             "errors": self.errors.as_dict(),
             "threads": {"alive": self.threads, "not_ended": self.stuck_threads},
             "last_pair_age_s": (
-                round(time.monotonic() - last_pair, 3) if last_pair is not None else None
+                round(self.clock.monotonic() - last_pair, 3) if last_pair is not None else None
             ),
             "triggers": {"pulses": self.book.pulses_seen, "last_seq": self.book.last_seq},
             "camera_latency_ms": {
@@ -536,7 +542,7 @@ class RigRuntime(Generic[R]):
         health.errors += 1
         with contextlib.suppress(Exception):
             device.close()
-        run.stop.wait(self.retry_s)
+        self.clock.wait(run.stop, self.retry_s)
 
     def _capture_step(self, run: _Run[R], side: str) -> None:
         camera = self.cameras[side]
@@ -572,27 +578,33 @@ class RigRuntime(Generic[R]):
             self._failed(run, "trigger", self.trigger, exc)
             return
         self.book.add(pulse)
-        self.last_pulse_at = time.monotonic()
+        self.last_pulse_at = self.clock.monotonic()
 
     # -- pairing and processing ------------------------------------------------------
     def _pair_step(self, run: _Run[R]) -> None:
         try:
-            side, frame = run.frames.get(timeout=0.05)
+            side, frame = self.clock.get(run.frames, 0.05)
         except queue.Empty:
             # nothing is arriving: release what no frame still on its way could change
-            pairs = self.pairer.expire(time.monotonic_ns() - self.expire_slack_ns)
+            pairs = self.pairer.expire(self.clock.monotonic_ns() - self.expire_slack_ns)
         else:
             pairs = self.pairer.push(side, frame)
         for pair in pairs:
             self._emit(run, pair)
 
     def _emit(self, run: _Run[R], pair: StereoPair) -> None:
-        self.last_pair_at = time.monotonic()
+        self.last_pair_at = self.clock.monotonic()
         if self._first_pair_at is None:
             self._first_pair_at = self.last_pair_at
         self._mirror_gain(pair)
-        if put_dropping_oldest(run.pairs, pair):
+        k = run.dispatched
+        run.dispatched += 1
+
+        def dropped(old: tuple[int, StereoPair]) -> None:
             self.counters.add("pipeline_drops")
+            self._finish(run, old[0], old[1], None)  # its slot, so later results go out
+
+        put_dropping_oldest(run.pairs, (k, pair), dropped)
 
     def _mirror_gain(self, pair: StereoPair) -> None:
         """The left camera runs auto gain; the right one is set to the left's.
@@ -601,7 +613,7 @@ class RigRuntime(Generic[R]):
         self.counters.set(last_gain_left=pair.left.gain, last_gain_right=pair.right.gain)
         if self.mirror is None or pair.left.gain is None:
             return
-        now = time.monotonic()
+        now = self.clock.monotonic()
         if now < self._gain_retry_at:
             return
         try:
@@ -613,13 +625,10 @@ class RigRuntime(Generic[R]):
             self.errors.ok("gain")
 
     def _process_step(self, run: _Run[R]) -> None:
-        with run.dispatch_lock:
-            try:
-                pair = run.pairs.get(timeout=0.2)
-            except queue.Empty:
-                return
-            k = run.dispatched
-            run.dispatched += 1
+        try:
+            k, pair = self.clock.get(run.pairs, 0.2)
+        except queue.Empty:
+            return
         result: R | _Failed = _Failed("compute did not return")
         try:
             result = self.compute(pair)
@@ -631,13 +640,16 @@ class RigRuntime(Generic[R]):
         finally:  # slot k is always filled, or publishing would wait for it forever
             self._finish(run, k, pair, result)
 
-    def _finish(self, run: _Run[R], k: int, pair: StereoPair, result: R | _Failed) -> None:
-        """Publish every result that is next in dispatch (= trigger) order."""
+    def _finish(self, run: _Run[R], k: int, pair: StereoPair, result: R | _Failed | None) -> None:
+        """Publish every result that is next in dispatch (= trigger) order;
+        ``None``: the pair was dropped before processing (already counted)."""
         with run.publish_lock:
             run.done[k] = (pair, result)
             while run.published in run.done:
                 done_pair, done = run.done.pop(run.published)
                 run.published += 1
+                if done is None:
+                    continue
                 if isinstance(done, _Failed):
                     self._pair_outcome(ok=False, error=done.error)
                     continue
@@ -654,14 +666,14 @@ class RigRuntime(Generic[R]):
 
     def _pair_outcome(self, *, ok: bool, error: str | None = None) -> None:
         """Track failed pairs in a row (under the publish lock)."""
-        self._finished_at = time.monotonic()
+        self._finished_at = self.clock.monotonic()
         if ok:
             if self._failing_pairs:
                 log.info("rig %s: pairs are processed again", self.name)
             self._failing_pairs, self._failing_since, self._failing_error = 0, None, None
             return
         if self._failing_pairs == 0:
-            self._failing_since = time.monotonic()
+            self._failing_since = self.clock.monotonic()
         self._failing_pairs += 1
         self._failing_error = error
 

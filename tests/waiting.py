@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
+
+if TYPE_CHECKING:
+    from rigsync.drivers.clock import SimClock
 
 T = TypeVar("T")
 
@@ -25,3 +28,21 @@ def wait_until(predicate: Callable[[], T], timeout: float, what: str, poll: floa
         if time.monotonic() >= deadline:
             raise AssertionError(f"timed out after {timeout:g}s waiting for {what}")
         time.sleep(poll)
+
+
+def step_until(
+    clock: SimClock, predicate: Callable[[], T], within_s: float, what: str, step_s: float = 0.05
+) -> T:
+    """Pause ``clock`` and step it ``step_s`` at a time (each step returns with
+    the simulation idle) until ``predicate`` holds; fail with ``what`` once
+    ``within_s`` simulated seconds went by. What a state looks like between
+    two steps is the same on an idle or a loaded machine."""
+    clock.pause()
+    deadline = clock.monotonic() + within_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if clock.monotonic() >= deadline:
+            raise AssertionError(f"not within {within_s:g} simulated s: {what}")
+        clock.advance(step_s)

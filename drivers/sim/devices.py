@@ -42,7 +42,6 @@ import contextlib
 import logging
 import queue
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -60,9 +59,9 @@ from ..base import (
     Frame,
     TriggerBase,
     TriggerPulse,
-    now_ns,
     put_dropping_oldest,
 )
+from ..clock import REAL, Clock
 from . import code
 from .board import Board, BoardRenderer, board_poses
 from .config import SimConfig
@@ -101,9 +100,12 @@ class SimWorld:
     _registry_lock: ClassVar[threading.Lock] = threading.Lock()
     EXPOSURES_KEPT = 4096  # exposure times remembered for exposure_time (a few minutes at 20 Hz)
 
-    def __init__(self, channel: str, config: SimConfig, width: int, height: int) -> None:
+    def __init__(
+        self, channel: str, config: SimConfig, width: int, height: int, clock: Clock = REAL
+    ) -> None:
         self.channel = channel
         self.config = config
+        self.clock = clock  # the channel's time: its trigger's and cameras' (and their rig's)
         self.width = width
         self.height = height
         self.geometry: StereoGeometry = stereo_geometry(config, width, height)
@@ -135,9 +137,12 @@ class SimWorld:
 
     # -- the channel registry ------------------------------------------------
     @classmethod
-    def create(cls, channel: str, config: SimConfig, width: int, height: int) -> SimWorld:
-        """A fresh world on ``channel``; replaces one left over from an earlier rig."""
-        world = cls(channel, config, width, height)
+    def create(
+        cls, channel: str, config: SimConfig, width: int, height: int, clock: Clock = REAL
+    ) -> SimWorld:
+        """A fresh world on ``channel``; replaces one left over from an earlier rig.
+        Its devices run on ``clock`` (a :class:`~..clock.SimClock` in tests)."""
+        world = cls(channel, config, width, height, clock)
         with cls._registry_lock:
             cls._worlds[channel] = world
         return world
@@ -287,7 +292,7 @@ class SimWorld:
         clock): set by the first camera that starts, shared by the others."""
         with self._lock:
             if self._epoch_ns is None:
-                self._epoch_ns = now_ns() + 50_000_000
+                self._epoch_ns = self.clock.monotonic_ns() + 50_000_000
             return self._epoch_ns
 
     def disconnected(self, side: str, scene_t: float) -> bool:
@@ -353,6 +358,7 @@ class SimCamera(CameraBase):
         self._base_gain = float(gain)
         self._auto_gain = auto_gain
         self._world: SimWorld | None = None
+        self._clock: Clock = REAL  # the world's, from open
         self._jobs: queue.Queue[_Job | None] = queue.Queue(maxsize=4)
         self._out: queue.Queue[Frame] = queue.Queue(maxsize=self.QUEUE)
         self._worker: threading.Thread | None = None
@@ -379,6 +385,9 @@ class SimCamera(CameraBase):
         if world.disconnected(self.side, world.scene_t):
             raise DeviceNotFound(self.name, "camera not on the bus (simulated disconnect)")
         self._world = world
+        if world.clock is not self._clock:
+            self._clock = world.clock
+            self._out = world.clock.queue(self.QUEUE)
         world.prepare(self.side)  # render the static scene now, not on the first trigger
         rng = world.rng(self._side_id, 0xC10C)
         self._clock_offset_ns = int(rng.integers(1, 10**12))
@@ -394,18 +403,14 @@ class SimCamera(CameraBase):
         assert self._world is not None
         self._drain(self._out)
         self._stale_pending = self._world.config.stale_first_frame and self.side == "left"
-        self._jobs = queue.Queue(maxsize=4)  # this worker's own: see the module docstring
-        self._worker = threading.Thread(
-            target=self._run, args=(self._jobs,), name=f"{self.name}-sensor", daemon=True
-        )
+        clock = self._clock
+        self._jobs = clock.queue(4)  # this worker's own: see the module docstring
+        self._worker = clock.thread(self._run, args=(self._jobs,), name=f"{self.name}-sensor")
         self._worker.start()
         if self.free_run:
-            self._timer_stop = threading.Event()  # this timer's own, as the jobs queue
-            self._timer = threading.Thread(
-                target=self._tick,
-                args=(self._timer_stop, self._world),
-                name=f"{self.name}-timer",
-                daemon=True,
+            self._timer_stop = clock.event()  # this timer's own, as the jobs queue
+            self._timer = clock.thread(
+                self._tick, args=(self._timer_stop, self._world), name=f"{self.name}-timer"
             )
             self._timer.start()
         else:
@@ -428,7 +433,7 @@ class SimCamera(CameraBase):
         if self._lost:
             raise DeviceDisconnected(self.name, "camera dropped off the bus (simulated disconnect)")
         try:
-            return self._out.get(timeout=timeout)
+            return self._clock.get(self._out, timeout)
         except queue.Empty:
             if self._lost:
                 raise DeviceDisconnected(
@@ -508,13 +513,14 @@ class SimCamera(CameraBase):
         """The free-running camera's own timer: tick ``k`` at the world's
         epoch plus ``k`` periods, offered like a trigger pulse (so drops,
         skew and disconnects apply as they do to a triggered camera)."""
+        clock = world.clock
         period_ns = int(1e9 / self.fps)
         epoch = world.free_run_epoch()
-        k = max(0, -(-(now_ns() - epoch) // period_ns))  # the next tick from now
+        k = max(0, -(-(clock.monotonic_ns() - epoch) // period_ns))  # the next tick from now
         while not stop.is_set():
             due = epoch + k * period_ns
-            delay = (due - now_ns()) / 1e9
-            if delay > 0 and stop.wait(delay):
+            delay = (due - clock.monotonic_ns()) / 1e9
+            if delay > 0 and clock.wait(stop, delay):
                 return
             if stop.is_set():
                 return
@@ -523,7 +529,7 @@ class SimCamera(CameraBase):
             world._note_exposure(k, scene_t)
             self.on_trigger(_Job(k, due, scene_t))
             k += 1
-            late = now_ns() - (epoch + k * period_ns)
+            late = clock.monotonic_ns() - (epoch + k * period_ns)
             if late > period_ns:  # fell far behind: skip, do not burst
                 k += int(late // period_ns)
 
@@ -545,7 +551,7 @@ class SimCamera(CameraBase):
 
     def _run(self, jobs: queue.Queue[_Job | None]) -> None:
         while True:
-            job = jobs.get()
+            job = self._clock.get(jobs)
             if job is None or self._worker is not threading.current_thread():
                 return
             world = self._world
@@ -609,9 +615,7 @@ class SimCamera(CameraBase):
     def _deliver(
         self, image: np.ndarray, exposure_ns: int, ready_ns: int, gain: float | None = None
     ) -> None:
-        delay = (ready_ns - now_ns()) / 1e9
-        if delay > 0:
-            time.sleep(delay)
+        self._clock.sleep_until_ns(ready_ns)
         frame = Frame(
             image=image,
             # stamped when the frame was complete, as a UVC or uEye driver stamps its
@@ -690,15 +694,18 @@ class SimTrigger(TriggerBase):
         rate_hz: float = 20.0,
         width_us: float = 500.0,
         join_timeout_s: float = 2.0,
+        clock: Clock = REAL,
     ) -> None:
         super().__init__(
             f"sim://{channel}", rate_hz=rate_hz, width_us=width_us, join_timeout_s=join_timeout_s
         )
         self.channel = channel
         self._world: SimWorld | None = None
-        self._pulses: queue.Queue[TriggerPulse] = queue.Queue(maxsize=self.QUEUE)
+        self._own_clock = clock  # a channel's trigger runs on its world's clock instead
+        self._clock = clock
+        self._pulses: queue.Queue[TriggerPulse] = clock.queue(self.QUEUE)
         self._thread: threading.Thread | None = None
-        self._stop_evt = threading.Event()
+        self._stop_evt = clock.event()
         self._seq = 0
         self._scene_t = 0.0
         self.dropped_reports = 0
@@ -712,14 +719,17 @@ class SimTrigger(TriggerBase):
     # -- TriggerBase hooks ------------------------------------------------------
     def _open(self) -> None:
         self._world = SimWorld.get(self.channel) if self.channel else None
+        clock = self._world.clock if self._world is not None else self._own_clock
+        if clock is not self._clock:
+            self._clock, self._pulses = clock, clock.queue(self.QUEUE)
 
     def _close(self) -> None:
         self._world = None
 
     def _start(self) -> None:
-        self._stop_evt = threading.Event()  # this thread's own: see the module docstring
-        self._thread = threading.Thread(
-            target=self._run, args=(self._stop_evt,), name=f"{self.name}-timer", daemon=True
+        self._stop_evt = self._clock.event()  # this thread's own: see the module docstring
+        self._thread = self._clock.thread(
+            self._run, args=(self._stop_evt,), name=f"{self.name}-timer"
         )
         self._thread.start()
 
@@ -731,7 +741,7 @@ class SimTrigger(TriggerBase):
 
     def _read_pulse(self, timeout: float) -> TriggerPulse:
         try:
-            return self._pulses.get(timeout=timeout)
+            return self._clock.get(self._pulses, timeout)
         except queue.Empty:
             raise DeviceTimeout(self.name, f"no pulse within {timeout * 1000:.0f} ms") from None
 
@@ -740,9 +750,11 @@ class SimTrigger(TriggerBase):
 
     # -- the timer ------------------------------------------------------------------
     def _run(self, stop: threading.Event) -> None:
+        clock = self._clock
         rate = self._rate_hz
         period_ns = int(1e9 / rate)
-        origin = t0 = now_ns() + 5_000_000  # the trigger's own clock starts at its first pulse
+        # the trigger's own clock starts at its first pulse
+        origin = t0 = clock.monotonic_ns() + 5_000_000
         k = 0
         while not stop.is_set():
             if self._rate_hz != rate:  # set_rate while started: from the last pulse on
@@ -751,8 +763,8 @@ class SimTrigger(TriggerBase):
                 period_ns = int(1e9 / rate)
                 t0, k = last + period_ns, 0
             due = t0 + k * period_ns
-            delay = (due - now_ns()) / 1e9
-            if delay > 0 and stop.wait(delay):
+            delay = (due - clock.monotonic_ns()) / 1e9
+            if delay > 0 and clock.wait(stop, delay):
                 return
             world = self._world
             if (world is None and self.channel) or stop.is_set():
@@ -771,7 +783,7 @@ class SimTrigger(TriggerBase):
             self._seq += 1
             self._scene_t += 1.0 / rate
             k += 1
-            late = now_ns() - (t0 + k * period_ns)
+            late = clock.monotonic_ns() - (t0 + k * period_ns)
             if late > period_ns:  # fell far behind (machine suspended): skip, do not burst
                 skipped = late // period_ns
                 k += int(skipped)

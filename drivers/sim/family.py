@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 from ..base import DeviceConfigError, Trigger, TriggerPulse
+from ..clock import REAL, Clock
 from ..families import CalibrationSource, RigParts, open_camera, open_trigger, register_family
 from .config import SimRigFields
 from .devices import SimCamera, SimStereoCamera, SimWorld, _Job
@@ -36,7 +37,8 @@ class SimFamily:
     kinds = ("sim",)
     config_models: ClassVar = {"sim": SimRigFields}
 
-    def build(self, config: Any) -> RigParts:
+    def build(self, config: Any, clock: Clock = REAL) -> RigParts:
+        """The parts of a sim rig, its world on ``clock`` (simulated time in tests)."""
         name = config.name
         cams = config.cameras
         sync = config.sim.sync
@@ -58,7 +60,7 @@ class SimFamily:
                     f"got {port!r}",
                 )
         size = (cams.width, cams.height)
-        world = SimWorld.create(name, config.sim, *size)
+        world = SimWorld.create(name, config.sim, *size, clock=clock)
         common = dict(channel=name, fps=cams.fps, exposure_ms=cams.exposure_ms, gain=cams.gain)
         if sync != "free_run":
             try:
@@ -78,6 +80,7 @@ class SimFamily:
             calibration=calibration,
             trigger=trigger,
             cleanup=lambda: SimWorld.remove(name, world),
+            clock=clock,
         )
         if sync == "side_by_side":
             stereo = SimStereoCamera(f"{name}.stereo", auto_gain=cams.auto_gain, **common)

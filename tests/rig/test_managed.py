@@ -50,10 +50,10 @@ def test_a_bug_in_a_rig_family_fails_that_rig_not_the_service(monkeypatch) -> No
 
     real = manager_module.build_rig
 
-    def build(config):
+    def build(config, clock=None):
         if config.name == "buggy":
             raise TypeError("_factory() got an unexpected keyword argument 'polarity'")
-        return real(config)
+        return real(config, clock)
 
     monkeypatch.setattr(manager_module, "build_rig", build)
     config = ConfigFile(rigs=[SimRig(name="buggy", kind="sim"), SimRig(name="sim2", kind="sim")])

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from rigsync.drivers.clock import SimClock
 from rigsync.drivers.families import RigParts, build_rig
 from rigsync.drivers.sim import code
 from rigsync.rig.config import rig_model
@@ -19,7 +20,7 @@ from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigRuntime, RigState
 
 from tests.recording import Recording
-from tests.waiting import wait_until
+from tests.waiting import step_until, wait_until
 
 SimRig = rig_model("sim")
 
@@ -32,13 +33,20 @@ class Run:
     rt: RigRuntime
     parts: RigParts
     sources: dict[str, Recording]
+    clock: SimClock
+    t0: float  # simulated time at the start
     pairs: list[StereoPair] = field(default_factory=list)
 
 
 @contextmanager
 def sim_rig(
-    name: str, sync: str, runtime: dict[str, object] | None = None, **sim: object
+    name: str,
+    sync: str,
+    runtime: dict[str, object] | None = None,
+    paused: bool = False,
+    **sim: object,
 ) -> Iterator[Run]:
+    """The rig on simulated time; ``paused``: it moves only when the test steps it."""
     rig = SimRig.model_validate(
         {
             "kind": "sim",
@@ -48,7 +56,8 @@ def sim_rig(
             "sim": {"sync": sync, "noise_std": 0.0, "supersample": 1, **sim},
         }
     )
-    parts = build_rig(rig)
+    clock = SimClock(paused=paused)  # simulated time: as fast as the work allows
+    parts = build_rig(rig, clock)
     assert parts.pairing == sync
     sources = {k: Recording(cam) for k, cam in parts.sources.items()}
     for key, rec in sources.items():
@@ -63,11 +72,12 @@ def sim_rig(
     rt = RigRuntime.from_parts(
         parts, lambda pair: pair, publish, gain_mirroring=False, **(runtime or {})
     )
-    run = Run(rt, parts, sources, pairs)
     rt.start()
+    run = Run(rt, parts, sources, clock, clock.monotonic(), pairs)
     try:
         yield run
     finally:
+        clock.resume()  # a test may have paused it to step; the threads end in time
         rt.stop()
         parts.release()
 
@@ -194,18 +204,21 @@ def test_a_silent_trigger_degrades_the_rig_and_it_recovers() -> None:
 def test_a_disconnected_camera_degrades_the_rig_and_it_recovers(sync: str) -> None:
     # the left camera (the stereo device, side by side) is off the bus for exposures 30..69
     gone = {"disconnect_left_at_s": 1.5, "disconnect_for_s": 2.0}
-    with sim_rig(f"disc-{sync}", sync, runtime={"retry_s": 0.2}, **gone) as run:
+    with sim_rig(f"disc-{sync}", sync, runtime={"retry_s": 0.2}, paused=True, **gone) as run:
         rt = run.rt
         key = "stereo" if sync == "side_by_side" else "left"
         camera = run.parts.sources[key].name
-        wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to run")
-        reason = wait_until(
-            lambda: rt.state is RigState.DEGRADED and rt.reason, 60, "the rig to degrade"
+        clock, t0 = run.clock, run.t0  # in steps: the same states on a loaded machine
+        step_until(clock, lambda: rt.state is RigState.RUNNING, 1.5, "the rig to run")
+        reason = step_until(
+            clock, lambda: rt.state is RigState.DEGRADED and rt.reason, 3.0, "the rig to degrade"
         )
         assert camera in reason and "disconnect" in reason, reason
-        wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to recover")
+        assert clock.monotonic() - t0 >= 1.5  # not before the camera went
+        step_until(clock, lambda: rt.state is RigState.RUNNING, 3.0, "the rig to recover")
         assert rt.reason is None
-        wait_until(lambda: run.pairs and codes(run.pairs[-1])[0] >= 100, 60, "pairs past 100")
+        assert clock.monotonic() - t0 >= 3.5  # not before the camera was back
+        step_until(clock, lambda: run.pairs and codes(run.pairs[-1])[0] >= 100, 5, "pairs past 100")
     assert rt.health[key].reconnects >= 1
     seen = assert_no_mixed_pair(run.pairs)
     assert seen[0] < 30, f"no pair before the disconnect: the test proves nothing ({seen[:3]})"
