@@ -13,6 +13,7 @@ from rigsync.drivers.base import (
     TriggerBase,
     TriggerPulse,
 )
+from rigsync.drivers.clock import SimClock
 from rigsync.drivers.sim import SimConfig, SimTrigger, SimWorld
 
 from tests.drivers.hooks import RecordedHooks
@@ -181,14 +182,29 @@ def world():
     SimWorld.remove("trigbase")
 
 
-def test_sim_trigger_is_a_trigger_base_and_counts_its_pulses(world) -> None:
-    trig = SimTrigger("trigbase", rate_hz=100.0)
+def test_sim_trigger_is_a_trigger_base_and_counts_its_pulses() -> None:
+    """On simulated time in steps: 100 Hz, the first pulse 5 ms after the start,
+    so 34 ms give exactly pulses 0, 1 and 2 at 5, 15 and 25 ms, however loaded
+    the machine (on real time, a late timer thread skips pulses)."""
+    clock = SimClock(paused=True)
+    SimWorld.create("trigbase-pulses", SimConfig(), 320, 240, clock=clock)
+    trig = SimTrigger("trigbase-pulses", rate_hz=100.0)
     assert isinstance(trig, TriggerBase)
-    with trig:
-        trig.start()
-        seqs = [trig.read_pulse(5.0).seq for _ in range(3)]
-    assert seqs == [0, 1, 2]
-    assert trig.stats.pulses == 3
+    try:
+        with trig:
+            trig.start()
+            t0 = clock.monotonic_ns()
+            clock.advance(0.034)
+            pulses = [trig.read_pulse(0.0) for _ in range(3)]
+            with pytest.raises(DeviceTimeout):
+                trig.read_pulse(0.0)  # no fourth: it is due at 35 ms
+            clock.resume()
+    finally:
+        SimWorld.remove("trigbase-pulses")
+    assert [p.seq for p in pulses] == [0, 1, 2]
+    assert [p.host_ts_ns - t0 for p in pulses] == [5_000_000, 15_000_000, 25_000_000]
+    assert [p.device_ts_ns for p in pulses] == [0, 10_000_000, 20_000_000]
+    assert trig.stats.pulses == 3 and trig.stats.timeouts == 1
     assert trig.state == "closed"
 
 

@@ -12,12 +12,13 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
+from rigsync.drivers.clock import Clock, SimClock
 from rigsync.drivers.sim import SimCamera, SimConfig, SimTrigger, SimWorld, code
 from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigRuntime, RigState
 
 from tests.recording import Recording
-from tests.waiting import wait_until
+from tests.waiting import step_until, wait_until
 
 
 @dataclass
@@ -26,6 +27,8 @@ class SimRig:
     left: Recording
     right: Recording
     pairs: list[StereoPair]
+    clock: Clock
+    t0: float = 0.0  # the clock at the start
 
 
 @contextmanager
@@ -36,12 +39,16 @@ def sim_rig(
     publish=None,
     size: tuple[int, int] = (752, 480),
     prepare: Callable[[SimRig], None] | None = None,
+    clock: Clock | None = None,
     **kwargs,
 ) -> Iterator[SimRig]:
-    """A running runtime on a fresh sim channel; stopped (and the channel
-    removed) on leaving, whatever the test did. ``prepare(rig)`` is called
-    before the runtime starts (what must be in place from the first frame)."""
-    world = SimWorld.create(channel, cfg, *size)
+    """A running runtime on a fresh sim channel, on simulated time (``clock``,
+    by default one that runs as fast as the work allows; real time for what
+    is real-time by nature: a thread that does not end); stopped (and the
+    channel removed) on leaving, whatever the test did. ``prepare(rig)`` is
+    called before the runtime starts (what must be in place from the first frame)."""
+    clock = clock if clock is not None else SimClock()
+    world = SimWorld.create(channel, cfg, *size, clock=clock)
     for side in ("left", "right"):  # cast the static scene now: a slow first open would
         world.view(side)  # start the trigger (and scene time) before the cameras listen
     left = Recording(SimCamera(f"{channel}.left", channel=channel, side="left", auto_gain=True))
@@ -63,15 +70,19 @@ def sim_rig(
         compute,
         record,
         nominal_latency_ms={"left": 20.2, "right": 20.2},
+        clock=clock,
         **kwargs,
     )
-    rig = SimRig(rt, left, right, pairs)
+    rig = SimRig(rt, left, right, pairs, clock)
     if prepare is not None:
         prepare(rig)
     rt.start()
+    rig.t0 = clock.monotonic()
     try:
         yield rig
     finally:
+        if isinstance(clock, SimClock):
+            clock.resume()  # a test may have paused it to step; the threads end in time
         rt.stop()
         SimWorld.remove(channel)
 
@@ -198,18 +209,21 @@ def test_gain_is_mirrored_to_the_right_camera() -> None:
 
 def test_disconnect_degrades_and_recovers() -> None:
     cfg = SimConfig(disconnect_left_at_s=2.0, disconnect_for_s=1.0)
-    with sim_rig(cfg, "rt-disc", retry_s=0.2) as rig:
+    clock = SimClock(paused=True)  # in steps: the window is as long on a loaded machine
+    with sim_rig(cfg, "rt-disc", retry_s=0.2, clock=clock) as rig:
         rt = rig.rt
-        reason = wait_until(
-            lambda: rt.state is RigState.DEGRADED and rt.reason, 60, "the rig to degrade"
+        reason = step_until(
+            clock, lambda: rt.state is RigState.DEGRADED and rt.reason, 3.0, "the rig to degrade"
         )
+        assert clock.monotonic() - rig.t0 >= 2.0  # not before the camera went
         assert "left" in reason and "disconnect" in reason
         # the side, then the device named once: "left rt-disc.left: camera not on the bus ..."
         assert reason.startswith(f"left {rt.cameras['left'].name}: camera"), reason
         assert reason.count(rt.cameras["left"].name) == 1, reason
-        wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to recover")
+        step_until(clock, lambda: rt.state is RigState.RUNNING, 2.0, "the rig to recover")
+        assert clock.monotonic() - rig.t0 >= 3.0  # not before it was back
         assert rt.reason is None
-        wait_until(lambda: last_seq(rig.pairs) > 80, 60, "pairs past trigger 80")
+        step_until(clock, lambda: last_seq(rig.pairs) > 80, 3.0, "pairs past trigger 80")
     h = rt.health["left"]
     assert h.reconnects >= 1 and "disconnect" in (h.last_error or "")
     assert_pairs_true(rig.pairs)
@@ -253,7 +267,8 @@ def test_frames_dropped_from_a_full_queue_are_counted_on_their_side() -> None:
     """The pairing thread is held up (a gate on the pairer) while the cameras
     keep delivering into a queue of 4: the oldest frames fall off, and each is
     counted on the side it came from, so the books still balance per side."""
-    gate = threading.Event()
+    clock = SimClock(paused=True)
+    gate = clock.event()
     at_hold: list[int] = []  # frames read per side when the hold-up began
 
     def hold_up(rig: SimRig) -> None:
@@ -262,7 +277,7 @@ def test_frames_dropped_from_a_full_queue_are_counted_on_their_side() -> None:
         def held(side, frame):
             if not at_hold:
                 at_hold.extend((len(rig.left.frames), len(rig.right.frames)))
-            gate.wait(30)
+            clock.wait(gate, 30)
             return push(side, frame)
 
         rig.rt.pairer.push = held  # type: ignore[method-assign]
@@ -272,11 +287,11 @@ def test_frames_dropped_from_a_full_queue_are_counted_on_their_side() -> None:
             return 0
         return min(len(rig.left.frames) - at_hold[0], len(rig.right.frames) - at_hold[1])
 
-    with sim_rig(SimConfig(), "rt-qfull", queue_size=4, prepare=hold_up) as rig:
-        # 20 frames a side read while held up, whenever a loaded machine began it
-        wait_until(lambda: read_since_hold(rig) >= 20, 60, "20 frames a side held up")
+    with sim_rig(SimConfig(), "rt-qfull", queue_size=4, prepare=hold_up, clock=clock) as rig:
+        # 20 frames a side (1 s at 20 Hz) read while held up
+        step_until(clock, lambda: read_since_hold(rig) >= 20, 3.0, "20 frames a side held up")
         gate.set()
-        wait_until(lambda: len(rig.pairs) >= 5, 60, "pairs after the hold-up")
+        step_until(clock, lambda: len(rig.pairs) >= 5, 3.0, "pairs after the hold-up")
     c = rig.rt.counters
     assert c.queue_drops_left >= 10 and c.queue_drops_right >= 10, c.as_dict()
     assert c.queue_drops == c.queue_drops_left + c.queue_drops_right

@@ -11,12 +11,13 @@ from datetime import datetime
 
 from rigsync.drivers import base
 from rigsync.drivers.base import Frame
+from rigsync.drivers.clock import REAL, SimClock
 from rigsync.drivers.sim import SimConfig, SimTrigger
 from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigState
 
 from tests.sync.test_runtime import SimRig, assert_pairs_true, sim_rig
-from tests.waiting import wait_until
+from tests.waiting import step_until, wait_until
 
 SMALL = (320, 240)  # enough for the trigger code burnt into each image, quick to render
 
@@ -87,23 +88,25 @@ def test_every_pair_failing_degrades_with_the_reason_and_recovers() -> None:
 def test_a_pair_that_never_finishes_processing_degrades_and_recovers(monkeypatch) -> None:
     """Pairs keep coming but processing is stuck (a matcher that takes minutes on
     a huge disparity range): the rig says so instead of running with stale results."""
-    release = threading.Event()
+    clock = SimClock(paused=True)
+    release = clock.event()
 
     def compute(pair: StereoPair) -> StereoPair:
-        release.wait(60)  # stuck until the test lets it go
+        clock.wait(release, 60)  # stuck (in simulated time) until the test lets it go
         return pair
 
-    with sim_rig(SimConfig(), "rf-stall", compute=compute, size=SMALL) as rig:
+    with sim_rig(SimConfig(), "rf-stall", compute=compute, size=SMALL, clock=clock) as rig:
         rt = rig.rt
         monkeypatch.setattr(rt, "PROCESS_STALL_S", 1.5)
-        reason = wait_until(
-            lambda: rt.state is RigState.DEGRADED and rt.reason, 60, "the rig to degrade"
+        reason = step_until(
+            clock, lambda: rt.state is RigState.DEGRADED and rt.reason, 3.0, "the rig to degrade"
         )
+        assert clock.monotonic() - rig.t0 >= 1.5  # not before the stall limit
         assert "processing stalled: no pair finished" in reason, reason
         assert rt.counters.pipeline_drops > 0  # the pairs it could not take were dropped
         release.set()
-        wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to recover")
-        wait_until(lambda: rig.pairs, 60, "a published pair")
+        step_until(clock, lambda: rt.state is RigState.RUNNING, 1.0, "the rig to recover")
+        step_until(clock, lambda: rig.pairs, 1.0, "a published pair")
 
 
 def test_every_publish_failing_degrades_too() -> None:
@@ -191,7 +194,8 @@ def test_stop_reports_a_thread_that_does_not_end(caplog) -> None:
         release.wait(30)
 
     try:
-        with sim_rig(SimConfig(), "rf-stuck", publish=publish, size=SMALL) as rig:
+        # real time: what is proved is a real thread that does not end
+        with sim_rig(SimConfig(), "rf-stuck", publish=publish, size=SMALL, clock=REAL) as rig:
             rt = rig.rt
             wait_until(blocked.is_set, 60, "publish to block")
             with caplog.at_level(logging.WARNING, logger="rigsync.sync.runtime"):
@@ -221,7 +225,7 @@ def test_stop_reports_a_thread_that_does_not_end(caplog) -> None:
 
 def test_stop_reports_a_device_thread_that_does_not_end() -> None:
     release = threading.Event()
-    with sim_rig(SimConfig(), "rf-devstuck", size=SMALL) as rig:
+    with sim_rig(SimConfig(), "rf-devstuck", size=SMALL, clock=REAL) as rig:  # real threads
         rt = rig.rt
         trigger: SimTrigger = rt.trigger
         trigger.join_timeout_s = 0.1
