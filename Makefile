@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 HOST   ?= 127.0.0.1
 PORT   ?= 8000
 
-.PHONY: run test lint system-deps sim-trigger fake-ueye clean
+.PHONY: run test test-fast coverage lint system-deps sim-trigger fake-ueye clean
 
 $(BIN)/python:
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "rigsync needs Python >= 3.11, found " + sys.version.split()[0])'
@@ -31,9 +31,25 @@ run: $(VENV)/.installed
 system-deps:
 	@scripts/system-deps.sh
 
+# Parallel workers (pytest-xdist), one per core; each runs OpenCV and BLAS on
+# one thread, since workers that each spread over every core only fight for
+# them. Tests that need the package index run under CI=true or
+# RIGSYNC_TEST_NETWORK=1 (CI sets CI=true).
+TEST_WORKERS ?= auto
+PYTEST := OPENCV_FOR_THREADS_NUM=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist worksteal
+
 test: $(VENV)/.installed-test system-deps
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest
+	$(PYTEST)
+
+# The unit tier: no subprocess, server, browser, simulator or slow pipeline (a minute).
+test-fast: $(VENV)/.installed-test
+	$(PYTEST) -m "not integration and not slow"
+
+# Line coverage of the whole suite (pytest-cov), as a table and coverage.json.
+coverage: $(VENV)/.installed-test system-deps
+	$(PYTEST) --cov=rigsync --cov-report=term:skip-covered --cov-report=json
 
 # The real trigger firmware in simavr, its UART on a pseudo-terminal linked at
 # $(TRIGGER_PORT): a trigger board with no board (needs the Debian packages of

@@ -11,8 +11,13 @@ from __future__ import annotations
 import os
 import shutil
 import socket
+from pathlib import Path
 
+import cv2
 import pytest
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    cv2.setNumThreads(1)  # one worker per core: OpenCV's own threads would fight them
 
 
 @pytest.fixture(autouse=True)
@@ -38,3 +43,55 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+# -- tiers --------------------------------------------------------------------------
+
+NETWORK_ENV = "RIGSYNC_TEST_NETWORK"
+
+
+def network_allowed() -> bool:
+    """Tests marked ``network`` (pip downloading from the package index) run
+    under CI=true or RIGSYNC_TEST_NETWORK=1; elsewhere they are deselected."""
+    return os.environ.get("CI", "").lower() == "true" or os.environ.get(NETWORK_ENV) == "1"
+
+
+#: folders whose every test starts a process, a simulator or the compiled fake SDK
+INTEGRATION_FOLDERS = ("hil", "firmware", os.path.join("drivers", "ueye"))
+#: a module that imports one of these starts a server, a browser or a subprocess
+INTEGRATION_IMPORTS = ("subprocess", "tests.serving", "tests.server.browser", "tests.client.live")
+
+
+def _integration(item: pytest.Item) -> bool:
+    path = str(item.path.relative_to(Path(__file__).parent))
+    if path.startswith(INTEGRATION_FOLDERS):
+        return True
+    module = getattr(item, "module", None)
+    if module is None:
+        return False
+    names = vars(module)
+    return any(
+        getattr(value, "__name__", None) in INTEGRATION_IMPORTS
+        or getattr(value, "__module__", None) in INTEGRATION_IMPORTS
+        for value in names.values()
+    )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark the integration tier (``make test-fast`` leaves it out) and leave
+    out the network tests where the network is not to be used."""
+    for item in items:
+        if _integration(item):
+            item.add_marker(pytest.mark.integration)
+    if network_allowed():
+        return
+    offline = [i for i in items if i.get_closest_marker("network") is None]
+    if len(offline) < len(items):
+        config.hook.pytest_deselected(items=[i for i in items if i not in offline])
+        items[:] = offline
+
+
+def pytest_report_header(config: pytest.Config) -> str:
+    if network_allowed():
+        return "network tests: run (CI=true or RIGSYNC_TEST_NETWORK=1)"
+    return f"network tests: deselected (CI=true or {NETWORK_ENV}=1 runs them)"

@@ -177,6 +177,7 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.mark.packaging
+@pytest.mark.network  # pip installs the declared dependencies from the index
 def test_the_wheel_imports_every_module(installed: Path, tmp_path: Path) -> None:
     modules = sorted(source_modules())
     code = (
@@ -191,6 +192,7 @@ def test_the_wheel_imports_every_module(installed: Path, tmp_path: Path) -> None
 
 
 @pytest.mark.packaging
+@pytest.mark.network  # pip installs the declared dependencies from the index
 def test_every_import_is_a_declared_dependency(installed: Path, tmp_path: Path) -> None:
     """Each module the code imports, even only inside a function, is installed by the
     wheel's dependencies or is part of Python."""
@@ -208,6 +210,7 @@ def test_every_import_is_a_declared_dependency(installed: Path, tmp_path: Path) 
 
 
 @pytest.mark.packaging
+@pytest.mark.network  # pip installs the declared dependencies from the index
 def test_the_wheel_installs_nothing_generic(installed: Path, tmp_path: Path) -> None:
     """Only ``rigsync`` is importable: no top-level ``server`` or ``depth``, and none
     of the test extras."""
@@ -218,6 +221,7 @@ def test_the_wheel_installs_nothing_generic(installed: Path, tmp_path: Path) -> 
 
 
 @pytest.mark.packaging
+@pytest.mark.network  # pip installs the declared dependencies from the index
 def test_the_wheels_commands_run(installed: Path, tmp_path: Path) -> None:
     rigsync = str(installed / "rigsync")
     version = _run([rigsync, "version"], cwd=tmp_path, timeout=120)
@@ -232,6 +236,7 @@ def test_the_wheels_commands_run(installed: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.packaging
+@pytest.mark.network  # pip installs the declared dependencies from the index
 def test_the_wheel_ships_the_udev_rules(installed: Path, tmp_path: Path) -> None:
     """``rigsync udev install`` from an installed wheel has its rules (package
     data, not the checkout's udev/ folder)."""

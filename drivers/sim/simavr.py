@@ -13,6 +13,7 @@ and print its port, on machines with nothing else installed.
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
 import selectors
@@ -100,17 +101,24 @@ def build_firmware(directory: Path | None = None, *, timeout: float = 600.0) -> 
     """Run ``make -C firmware/arduino_trigger`` (the ELF, the .hex and the harness).
 
     Make decides what is out of date, so calling this when all is built costs
-    little. Raises :class:`SimulatorError` with make's output when it fails.
+    little. Builds take turns (a lock file in the temporary folder): the
+    firmware's and the harness's Makefiles share a build folder, and two
+    processes building at once, as parallel test workers do, would each
+    write the other's half-built objects. Raises :class:`SimulatorError`
+    with make's output when it fails.
     """
     target = directory if directory is not None else firmware_dir()
+    lock_path = Path(tempfile.gettempdir()) / "rigsync-firmware-build.lock"
     try:
-        done = subprocess.run(
-            ["make", "-C", str(target)],
-            capture_output=True,
-            text=True,
-            timeout=timeout,
-            check=False,
-        )
+        with open(lock_path, "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            done = subprocess.run(
+                ["make", "-C", str(target)],
+                capture_output=True,
+                text=True,
+                timeout=timeout,
+                check=False,
+            )
     except FileNotFoundError as exc:
         raise SimulatorError("`make` is not installed (needed to build the firmware)") from exc
     except subprocess.TimeoutExpired as exc:

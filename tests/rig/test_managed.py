@@ -14,7 +14,9 @@ import pytest
 from fastapi.testclient import TestClient
 from rigsync.calibration.io import save_calibration
 from rigsync.calibration.model import StereoCalibration
-from rigsync.drivers.sim import SimConfig, stereo_geometry
+from rigsync.drivers.clock import SimClock
+from rigsync.drivers.sim import SimCamera, SimConfig, stereo_geometry
+from rigsync.rig import managed as managed_module
 from rigsync.rig.config import ConfigFile, rig_model
 from rigsync.rig.managed import ManagedRig, detect_in, worker_cores
 from rigsync.server.app import create_app
@@ -23,6 +25,17 @@ from tests.waiting import wait_until
 
 SimRig = rig_model("sim")
 WATCHER_S = 180.0  # a lowest-priority watcher's result on a loaded machine
+
+
+@pytest.fixture
+def watchers_at_normal_priority(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The watchers (row checks, autorect) at normal priority. At the lowest
+    (test_watchers_run_at_the_lowest_priority_and_workers_do_not proves they
+    are) they take only idle time, and parallel test workers leave none: a
+    test of what the watchers find would wait on the other workers."""
+    monkeypatch.setattr(managed_module, "lower_priority", lambda: None)
+
+
 ZedRig = rig_model("zed")
 
 
@@ -151,6 +164,7 @@ def box_depth(managed: ManagedRig) -> float:
     return float(np.nanmedian(patch[np.isfinite(patch) & (patch > 0)]))
 
 
+@pytest.mark.usefixtures("watchers_at_normal_priority")
 def test_autorect_turns_the_maps_back_in_a_running_rig(tmp_path) -> None:
     """The right camera turned 0.3 deg about x after calibration: rows 2 px
     apart. With autorect the rig fits the turn back from its own pairs and
@@ -194,6 +208,7 @@ def test_autorect_turns_the_maps_back_in_a_running_rig(tmp_path) -> None:
         managed.stop()
 
 
+@pytest.mark.usefixtures("watchers_at_normal_priority")
 def test_without_autorect_a_turned_camera_is_only_measured(tmp_path) -> None:
     truth = SimConfig()
     calib = tmp_path / "calib.yaml"
@@ -388,3 +403,29 @@ def test_every_sync_mode_is_served_end_to_end(mode: str) -> None:
             "a left frame rate",
         )
         assert rates["frames_right"] > 0, rates
+
+
+def test_a_managed_rig_runs_on_simulated_time() -> None:
+    """The whole managed rig (the family's devices, the runtime, the pipeline and
+    the health windows) on a simulated clock. A sim camera delivers exposure +
+    read-out + transfer after its trigger and the pipeline's work takes no
+    simulated time, so every result's latency is exactly that, and results
+    come at the trigger's 20 Hz, however slowly this machine matches."""
+    clock = SimClock()
+    config = SimRig(name="simtime", kind="sim", cameras={"width": 320, "height": 240})
+    rig = ManagedRig(config, 0, workers=1, clock=clock)
+    rig.start()
+    try:
+        first = wait_until(lambda: rig.latest, 120, "a first result")
+        wait_until(lambda: rig.latest.seq >= first.seq + 70, 120, "70 more results")
+        fps, latency = rig.output_fps(), rig.latency_summary()
+        assert rig.health()["state"] == "running"
+    finally:
+        clock.resume()
+        rig.stop()
+    expected_ms = config.cameras.exposure_ms + SimCamera.READOUT_MS + SimCamera.TRANSFER_MS
+    assert latency["p50"] == pytest.approx(expected_ms, abs=1e-6)
+    assert latency["max"] == pytest.approx(expected_ms, abs=1e-6)
+    assert fps == pytest.approx(20.0, rel=1e-6)
+    # the stamps are the simulated clock's wall time (it starts at 1.8e9 s)
+    assert 1.8e9 <= first.stamp_ns / 1e9 < 1.8e9 + 60
