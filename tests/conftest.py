@@ -56,8 +56,9 @@ def network_allowed() -> bool:
     return os.environ.get("CI", "").lower() == "true" or os.environ.get(NETWORK_ENV) == "1"
 
 
-#: folders whose every test starts a process, a simulator or the compiled fake SDK
-INTEGRATION_FOLDERS = ("hil", "firmware", os.path.join("drivers", "ueye"))
+#: folders whose every test starts a server (in a subprocess or in-process with its
+#: rigs), a simulator or the compiled fake SDK
+INTEGRATION_FOLDERS = ("hil", "firmware", "server", "client", os.path.join("drivers", "ueye"))
 #: a module that imports one of these starts a server, a browser or a subprocess
 INTEGRATION_IMPORTS = ("subprocess", "tests.serving", "tests.server.browser", "tests.client.live")
 

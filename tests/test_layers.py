@@ -50,6 +50,7 @@ def imported(path: Path, package: str, root: Path = ROOT) -> set[str]:
 
 
 @pytest.mark.parametrize("package", sorted(FORBIDDEN))
+@pytest.mark.slow
 def test_a_package_imports_only_downward(package: str) -> None:
     wrong = {
         str(path.relative_to(ROOT)): sorted(imported(path, package) & FORBIDDEN[package])

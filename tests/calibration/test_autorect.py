@@ -42,10 +42,12 @@ def pair(extra_deg: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]
     return out[0], out[1]
 
 
+@pytest.mark.slow
 def test_row_error_of_a_good_calibration_is_small() -> None:
     assert row_alignment(exact(BASE), *pair((0.0, 0.0, 0.0))).error_px < 0.1
 
 
+@pytest.mark.slow
 def test_rotation_correction_restores_the_rows() -> None:
     calib = exact(BASE)  # calibrated before the mount moved
     left, right = pair((0.3, 0.0, 0.2))  # pitch and roll of the right camera
@@ -58,6 +60,7 @@ def test_rotation_correction_restores_the_rows() -> None:
     assert corrected.meta["autorect_deg"][0] == pytest.approx(0.3, abs=0.05)
 
 
+@pytest.mark.slow
 def test_row_homographies_for_an_uncalibrated_pair() -> None:
     left, right = pair((0.3, 0.0, 0.2))
     H_left, H_right, before, after = row_homographies(left, right)

@@ -8,11 +8,14 @@ import json
 from pathlib import Path
 
 import cv2
+import pytest
 from rigsync.cli.main import app
 from rigsync.drivers.board import Board
 from rigsync.drivers.sim import SimConfig, stereo_geometry
 from rigsync.drivers.sim.board import BoardRenderer, board_poses, render_pair
 from typer.testing import CliRunner
+
+pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make test-fast
 
 W, H = 752, 480
 BOARD = Board(9, 6, 0.06)

@@ -48,6 +48,7 @@ def test_a_sharp_view_of_small_squares_is_kept_and_its_edges_measured() -> None:
     assert not blurred.found and (blurred.reason or "").startswith("blurred")
 
 
+@pytest.mark.slow
 def test_a_large_image_is_searched_reduced_and_its_corners_refined_at_full_size(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -101,6 +102,7 @@ def small_board_views() -> tuple[ViewPair, ...]:
     return tuple(out)
 
 
+@pytest.mark.slow
 def test_a_pair_whose_cameras_numbered_a_symmetric_board_differently_is_kept() -> None:
     """One view with the right camera's corners in the other order: fitted as
     given, the stereo RMS is ruined; calibrate numbers them as the left's and

@@ -78,6 +78,7 @@ def test_the_truth_rectifies_its_own_matches() -> None:
     assert true_row_error(StereoCalibration.of_geometry(geometry())) < 1e-3
 
 
+@pytest.mark.slow
 def test_poor_coverage_chooses_a_constrained_model() -> None:
     vs = crowded()
     assert coverage([v.left for v in vs], (W, H), BOARD) < 0.2  # the set is what it says
@@ -93,6 +94,7 @@ def test_poor_coverage_chooses_a_constrained_model() -> None:
     assert chosen.baseline_m == pytest.approx(truth.baseline_m, rel=0.005)
 
 
+@pytest.mark.slow
 def test_well_spread_views_choose_the_full_model() -> None:
     vs = spread_out()
     chosen, report = calibrate(vs, BOARD, (W, H))
@@ -105,6 +107,7 @@ def test_well_spread_views_choose_the_full_model() -> None:
     assert chosen.baseline_m == pytest.approx(truth.baseline_m, rel=0.002)
 
 
+@pytest.mark.slow
 def test_the_report_lists_every_candidate_with_held_out_scores() -> None:
     _calib, report = calibrate(crowded(), BOARD, (W, H))
     doc = report.as_dict()["model_selection"]
@@ -117,6 +120,7 @@ def test_the_report_lists_every_candidate_with_held_out_scores() -> None:
     assert doc["folds"] == 12
 
 
+@pytest.mark.slow
 def test_a_forced_model_skips_the_selection() -> None:
     calib, report = calibrate(crowded(), BOARD, (W, H), model="rational")
     assert report.model == "rational" and report.model_selection is None

@@ -55,6 +55,7 @@ def test_detected_corners_are_where_the_board_projects() -> None:
     assert np.abs(found.corners - truth).max() < 0.15
 
 
+@pytest.mark.slow
 def test_recovers_the_true_intrinsics_and_baseline() -> None:
     g, _ = rig()
     calib, report = calibrate(list(views()), BOARD, (W, H))
@@ -75,6 +76,7 @@ def test_recovers_the_true_intrinsics_and_baseline() -> None:
     assert 0.3 < report.coverage["left"] <= 1.0
 
 
+@pytest.mark.slow
 def test_at_least_as_good_as_the_opencv_sample_procedure() -> None:
     vs = list(views())
     _calib, report = calibrate(vs, BOARD, (W, H))
@@ -88,11 +90,13 @@ def test_at_least_as_good_as_the_opencv_sample_procedure() -> None:
     assert report.pairs_used >= len(vs) - 1
 
 
+@pytest.mark.slow
 def test_rational_model() -> None:
     calib, report = calibrate(list(views()), BOARD, (W, H), model="rational")
     assert calib.D1.size == 8 and report.rms < 0.3
 
 
+@pytest.mark.slow
 def test_an_outlier_view_is_dropped_and_reported() -> None:
     vs = list(views())
     bad = vs[4]

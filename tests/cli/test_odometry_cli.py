@@ -24,6 +24,8 @@ from rigsync.drivers.sim.motion import (
 )
 from typer.testing import CliRunner
 
+pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make test-fast
+
 W, H = 480, 320
 PAIRS = 24
 

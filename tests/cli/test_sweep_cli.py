@@ -15,6 +15,8 @@ from rigsync.cli import sweep as sweep_cli
 from rigsync.depth.evaluate import render_sim, write_pfm
 from typer.testing import CliRunner
 
+pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make test-fast
+
 W, H = 376, 240
 runner = CliRunner()
 

@@ -75,6 +75,7 @@ def test_a_missing_port_is_named(tmp_path) -> None:
     )
 
 
+@pytest.mark.slow
 def test_a_device_that_is_not_a_trigger_is_named() -> None:
     with FakeTriggerBoard(impostor="Marlin 2.0 echo:start") as other:
         res = trig(other.port, "id")

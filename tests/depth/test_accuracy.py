@@ -22,6 +22,8 @@ from rigsync.drivers.sim import (
     stereo_geometry,
 )
 
+pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make test-fast
+
 W, H = 752, 480
 ROI = (0, 120, W, 240)
 

@@ -142,6 +142,7 @@ def test_untextured_pixels_are_invalid_and_far_texture_is_inf() -> None:
     assert hint["action"] == "unknown" and hint["unknown_deg"] > 30.0
 
 
+@pytest.mark.slow
 def test_the_panoramic_pipeline_flags_blind_pairs_too() -> None:
     pipe, _ = fitted()
     top, bottom = panoramic_pair(4.0)

@@ -174,6 +174,7 @@ def test_optics_cut_equals_dbscan_on_core_points() -> None:
     assert (optics[~is_core] == -1).sum() >= (dbscan[~is_core] == -1).sum() - 5
 
 
+@pytest.mark.slow
 def test_sim_cloud_case_injects_false_matches_off_the_surface() -> None:
     pair = render_sim(376, 240)
     case = sim_cloud_case(pair, outlier_share=0.1, fraction=0.2, seed=2)

@@ -42,6 +42,7 @@ def differing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("mode", ["sgbm", "hh"])
 @pytest.mark.parametrize("left_edge", ["pad", "none"])
+@pytest.mark.slow
 def test_two_strips_give_what_one_opencv_call_gives(mode: str, left_edge: str) -> None:
     one = band_disparity(mode=mode, left_edge=left_edge, strips=1)
     two = band_disparity(mode=mode, left_edge=left_edge, strips=2)
@@ -49,6 +50,7 @@ def test_two_strips_give_what_one_opencv_call_gives(mode: str, left_edge: str) -
     assert not differing(one, two).any()
 
 
+@pytest.mark.slow
 def test_the_overlap_is_what_makes_strips_exact() -> None:
     """Without the warm-up rows, the rows below the split start their paths
     from nothing and come out different: the test above could fail."""
@@ -168,6 +170,7 @@ def test_a_dropped_matcher_shuts_its_pool_down() -> None:
     wait_until(lambda: not strip_threads(prefix), 10, "the dropped matcher's threads to end")
 
 
+@pytest.mark.slow
 def test_a_closed_pipeline_leaves_no_threads() -> None:
     scene = Rendered(SimConfig())
     pair = scene.pair(0.0)

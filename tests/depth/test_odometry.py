@@ -74,6 +74,7 @@ def drift(seq: Sequence, result: OdometryResult, i: int) -> tuple[float, float]:
     return 100.0 * error / travelled(seq, i), rotation_angle_deg(result.rotation.T @ truth.R)
 
 
+@pytest.mark.slow
 def test_default_estimator_drifts_less_than_2_percent_and_1_degree(
     seq: Sequence, default_run: list[OdometryResult]
 ) -> None:
@@ -89,6 +90,7 @@ def test_default_estimator_drifts_less_than_2_percent_and_1_degree(
     assert max(t for t, _ in along) <= 2.0 and max(r for _, r in along) <= 1.0
 
 
+@pytest.mark.slow
 def test_a_wrong_baseline_shows_as_drift(seq: Sequence) -> None:
     """Control: the drift check can fail. A calibration whose baseline is 10 %
     long scales every triangulated point, and so the path, by 10 %."""
@@ -103,6 +105,7 @@ def test_a_wrong_baseline_shows_as_drift(seq: Sequence) -> None:
     assert translation_pct > 5.0
 
 
+@pytest.mark.slow
 def test_increments_compose_to_the_pose(default_run: list[OdometryResult]) -> None:
     """X_now = R X_prev + t for each pair's increment, and the pose maps the
     current camera into the first: so pose_k = pose_(k-1) composed with the
@@ -116,6 +119,7 @@ def test_increments_compose_to_the_pose(default_run: list[OdometryResult]) -> No
     assert min(moving) > 0.02  # 5 cm steps: increments are not identities
 
 
+@pytest.mark.slow
 def test_json_poses_in_both_frames(seq: Sequence, default_run: list[OdometryResult]) -> None:
     i = 100  # after the first straight and the right turn
     r = default_run[i]
@@ -173,6 +177,7 @@ def test_quaternion_matches_an_independent_conversion() -> None:
         np.testing.assert_allclose(quaternion_xyzw(R), expected, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_ome6_tracks_a_short_stretch(seq: Sequence) -> None:
     n = 30
     results = seq.run(StereoOdometry(seq.calib, estimator="ome6"), n=n)
@@ -181,6 +186,7 @@ def test_ome6_tracks_a_short_stretch(seq: Sequence) -> None:
     assert translation_pct < 3.0 and rotation_deg < 0.5
 
 
+@pytest.mark.slow
 def test_ome3_keeps_the_given_rotation(seq: Sequence) -> None:
     n = 30
     results = seq.run(StereoOdometry(seq.calib, estimator="ome3"), n=n, imu=True)
@@ -196,6 +202,7 @@ def test_ome3_keeps_the_given_rotation(seq: Sequence) -> None:
         odo.update(*seq.pairs[1], 1.0)
 
 
+@pytest.mark.slow
 def test_ome3_takes_the_given_rotation_after_a_gap_in_a_turn(seq: Sequence) -> None:
     """Tracking lost for 15 pairs while the camera turns: the map starts again at
     the rotation the IMU gives for that pair, not at the one held over the gap."""

@@ -50,6 +50,7 @@ def fitted() -> tuple[PanoramicPipeline, list[float]]:
     return PanoramicPipeline(curve, vfov_deg=VFOV), disp
 
 
+@pytest.mark.slow
 def test_disparity_is_vertical_parallax() -> None:
     _, disp = fitted()
     px_per_rad = H / np.radians(VFOV)
@@ -58,6 +59,7 @@ def test_disparity_is_vertical_parallax() -> None:
 
 
 @pytest.mark.parametrize("distance", [2.5, 4.0, 6.0])
+@pytest.mark.slow
 def test_fitted_curve_gives_the_range(distance: float) -> None:
     pipe, _ = fitted()
     res = pipe.process(*pair(distance))
@@ -69,6 +71,7 @@ def test_fitted_curve_gives_the_range(distance: float) -> None:
     assert scan.range_at(0.0) == pytest.approx(distance, rel=0.04)
 
 
+@pytest.mark.slow
 def test_row_homographies_straighten_a_rolled_pair() -> None:
     pipe, _ = fitted()
     top, bottom = pair(4.0, tilt_px=3.0)

@@ -10,6 +10,8 @@ from rigsync.depth.obstacles import ObstacleParams
 from rigsync.depth.pipeline import Pipeline
 from rigsync.drivers.sim import Scene, SceneView, SimConfig, stereo_geometry
 
+pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make test-fast
+
 W, H = 752, 480
 ROI = (0, 120, W, 240)
 

@@ -69,6 +69,7 @@ def test_handshake_without_a_banner_asks_id(quiet_board) -> None:
     assert "ID?" in [line.split("*")[0] for line in quiet_board.lines_received]
 
 
+@pytest.mark.slow
 def test_a_device_that_is_not_a_rigsync_trigger_is_refused_saying_what_it_said() -> None:
     with FakeTriggerBoard(impostor="Grbl 1.1h ready") as other:
         # 3 s for the impostor's answer to ID? (it never gives a valid one: the wait is spent)
@@ -204,6 +205,7 @@ def test_stamps_stream_with_arrival_times_and_gaps_counted() -> None:
 
 
 @pytest.mark.parametrize("baud", [9600, 115200])
+@pytest.mark.slow
 def test_the_lines_time_on_the_wire_is_no_latency(baud: int) -> None:
     """The board's UART sends a byte every ten bit times, so a ``P`` line reaches the
     host after its own length on the wire (at 9600 baud a 20-byte line takes 21 ms).
@@ -275,6 +277,7 @@ def test_auto_with_no_board_names_the_ids_looked_for() -> None:
     assert "2341:0043" in msg and "1a86:7523" in msg and "0403:6001" in msg
 
 
+@pytest.mark.slow
 def test_auto_picks_the_rigsync_trigger_among_several(quiet_board) -> None:
     class Info:
         def __init__(self, device):

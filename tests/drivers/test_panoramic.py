@@ -166,6 +166,7 @@ def sector_medians(disparity: np.ndarray, scene: pv.Scene) -> tuple[float, float
     return float(np.nanmedian(near)), float(np.nanmedian(far))
 
 
+@pytest.mark.slow
 def test_stacked_pair_matched_rotated_gives_the_scenes_disparity_and_depends_on_the_order() -> None:
     scene = pv.Scene()
     curve = fit_range_curve([4.0, 10.0, 20.0], [10.0, 4.0, 2.0], "inverse")
@@ -399,6 +400,7 @@ def test_a_configured_tolerance_below_the_skew_pairs_nothing_and_counts_every_fr
 # -- replays through the UVC capture -------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_replayed_capture_reaches_the_pipeline_as_its_band(tmp_path: Path) -> None:
     scene = pv.Scene()
     top, bottom = pv.write_pair(tmp_path, scene, frames=2, fps=20.0)

@@ -158,6 +158,7 @@ def test_sim_images_too_narrow_for_the_trigger_code_are_refused() -> None:
         ("side_by_side", {"stereo"}, True, {}),
     ],
 )
+@pytest.mark.slow
 def test_sim_sync_gives_the_parts_of_each_rig_shape(
     sync: str, sources: set[str], has_trigger: bool, params: dict
 ) -> None:

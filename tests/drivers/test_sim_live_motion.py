@@ -28,6 +28,8 @@ from rigsync.sync.runtime import RigRuntime
 
 from tests.waiting import wait_until
 
+pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make test-fast
+
 SimRig = rig_model("sim")
 SPEED = 0.5
 RATE = 20.0

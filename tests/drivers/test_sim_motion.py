@@ -63,6 +63,7 @@ def test_relative_pose_is_the_pose_in_the_first_camera_frame() -> None:
 
 
 @pytest.mark.parametrize("distance", [0.0, 4.3])
+@pytest.mark.slow
 def test_fast_renderer_matches_the_reference_renderer(room: Scene, distance: float) -> None:
     path = turning_path()
     scene = room

@@ -55,6 +55,7 @@ def test_projection_inverts_ray_casting() -> None:
         assert np.abs(px[:, 1] - vs.ravel()).max() < 1e-3
 
 
+@pytest.mark.slow
 def test_ground_truth_depth_of_the_default_scene() -> None:
     _, _, depth = render_pair(SimConfig(noise_std=0.0))
     cx, cy = W // 2, H // 2
@@ -63,6 +64,7 @@ def test_ground_truth_depth_of_the_default_scene() -> None:
 
 
 @pytest.mark.parametrize("z", [4.0, 8.0, 12.0])
+@pytest.mark.slow
 def test_plane_disparity_matches_fB_over_Z(z: float) -> None:
     """SGBM on the rectified rendered pair finds f·B/Z for a plane at Z."""
     cfg = SimConfig(box=None, wall_distance_m=z)
@@ -98,6 +100,7 @@ def test_code_layout() -> None:
     assert (img[8:, :] == 128).all() and (img[:, 256:] == 128).all()
 
 
+@pytest.mark.slow
 def test_images_are_reproducible_for_a_seed() -> None:
     def image(seed: int) -> np.ndarray:
         world = SimWorld.create(f"repro-{seed}", SimConfig(seed=seed), W, H)

@@ -69,6 +69,7 @@ def test_colour_on_request(videos: dict[str, Path]) -> None:
         assert cam.read(5.0).image.shape == (H, W)
 
 
+@pytest.mark.slow
 def test_replay_is_paced_at_the_files_rate(videos: dict[str, Path]) -> None:
     period_ns = 1e9 / 25.0
     frames: list[Frame] = []

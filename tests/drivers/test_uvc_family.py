@@ -277,6 +277,7 @@ def replays_of_the_sim(tmp_path: Path, name: str, **cameras: object) -> Any:
     )
 
 
+@pytest.mark.slow
 def test_a_uvc_pair_replaying_752x480_files_at_the_default_size_runs(tmp_path: Path) -> None:
     """Two 752x480 recordings, cameras.width/height left at 640x480: the rig
     runs on the files' size, with its 752x480 calibration, to the box's depth."""
@@ -304,6 +305,7 @@ def test_a_uvc_pair_replaying_752x480_files_at_the_default_size_runs(tmp_path: P
     assert min(ranges) == pytest.approx(BOX_M, rel=0.03)
 
 
+@pytest.mark.slow
 def test_health_shows_what_each_camera_was_asked_for_and_gave(tmp_path: Path) -> None:
     """Issue 12: what the device really gave is recorded: a 640 px width asked of
     752 px recordings is in /rigs/{rig}/health beside what the files give."""

@@ -23,6 +23,8 @@ from rigsync.server.app import create_app
 
 from tests.waiting import wait_until
 
+pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make test-fast
+
 SimRig = rig_model("sim")
 WATCHER_S = 180.0  # a lowest-priority watcher's result on a loaded machine
 

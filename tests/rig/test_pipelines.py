@@ -11,6 +11,8 @@ from rigsync.rig.pipelines import pipeline_from_files
 
 from tests.depth.test_pipeline import sim_pair
 
+pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make test-fast
+
 
 def test_from_files_takes_a_rigs_parameters(tmp_path) -> None:
     from rigsync.calibration.io import save_calibration

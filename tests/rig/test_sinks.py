@@ -135,6 +135,7 @@ def test_a_config_naming_a_sink_kind_nobody_installed_is_refused(tmp_path) -> No
     assert "udp" in sink_kinds()
 
 
+@pytest.mark.slow
 def test_a_rigs_sinks_get_every_result_in_order_and_a_failing_one_costs_nothing() -> None:
     """Three sinks on a running sim rig: a plain one, one that raises on every
     third result, one stuck in write. The first two get the same results, in
@@ -183,6 +184,7 @@ def test_a_rigs_sinks_get_every_result_in_order_and_a_failing_one_costs_nothing(
         assert plain.events[1][3] == tuple(reversed(config.image_size))  # full-frame depth
 
 
+@pytest.mark.slow
 def test_settings_go_to_the_sinks_with_every_change() -> None:
     config = SimRig(name="settings", kind="sim", sinks=[{"kind": "collect", "key": "s"}])
     with TestClient(create_app(ConfigFile(rigs=[config]))) as client:
@@ -204,6 +206,7 @@ def test_settings_go_to_the_sinks_with_every_change() -> None:
         )
 
 
+@pytest.mark.slow
 def test_the_udp_sink_sends_each_obstacle_report_as_a_datagram() -> None:
     import json
     import socket

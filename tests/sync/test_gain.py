@@ -10,6 +10,8 @@ from rigsync.sync.gain import GainMirror, MirrorSettings
 from tests.sync.test_runtime import GainLog, assert_right_follows_left, last_seq, sim_rig
 from tests.waiting import wait_until
 
+pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make test-fast
+
 
 class FakeCamera:
     """Records every write, as a device would see them."""

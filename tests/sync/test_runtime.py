@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
+import pytest
 from rigsync.drivers.clock import Clock, SimClock
 from rigsync.drivers.sim import SimCamera, SimConfig, SimTrigger, SimWorld, code
 from rigsync.sync.pairing import StereoPair
@@ -19,6 +20,8 @@ from rigsync.sync.runtime import RigRuntime, RigState
 
 from tests.recording import Recording
 from tests.waiting import step_until, wait_until
+
+pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make test-fast
 
 
 @dataclass

@@ -9,6 +9,7 @@ import logging
 import threading
 from datetime import datetime
 
+import pytest
 from rigsync.drivers import base
 from rigsync.drivers.base import Frame
 from rigsync.drivers.clock import REAL, SimClock
@@ -18,6 +19,8 @@ from rigsync.sync.runtime import RigState
 
 from tests.sync.test_runtime import SimRig, assert_pairs_true, sim_rig
 from tests.waiting import step_until, wait_until
+
+pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make test-fast
 
 SMALL = (320, 240)  # enough for the trigger code burnt into each image, quick to render
 
