@@ -31,13 +31,13 @@ run: $(VENV)/.installed
 system-deps:
 	@scripts/system-deps.sh
 
-# Parallel workers (pytest-xdist), one per core, a test module to a worker (its
-# module fixtures set up once); each runs OpenCV and BLAS on one thread, since
-# workers that each spread over every core only fight for them. Tests that need the package index run under CI=true or
+# Parallel workers (pytest-xdist), one per core; a module with a module fixture
+# stays on one worker (tests/conftest.py). Each worker runs OpenCV and BLAS on
+# one thread, since workers that each spread over every core only fight for them. Tests that need the package index run under CI=true or
 # RIGSYNC_TEST_NETWORK=1 (CI sets CI=true).
 TEST_WORKERS ?= auto
 PYTEST := OPENCV_FOR_THREADS_NUM=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadscope
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
 
 test: $(VENV)/.installed-test system-deps
 	$(BIN)/ruff check .

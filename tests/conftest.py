@@ -8,6 +8,7 @@ CI must never pass by skipping.
 
 from __future__ import annotations
 
+import collections
 import os
 import shutil
 import socket
@@ -78,12 +79,32 @@ def _integration(item: pytest.Item) -> bool:
     )
 
 
+def _module_fixture(item: pytest.Item) -> bool:
+    """The test uses a fixture set up once per module (a server, a recorded run)."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    return any(defs and defs[-1].scope == "module" for defs in info.name2fixturedefs.values())
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark the integration tier (``make test-fast`` leaves it out) and leave
-    out the network tests where the network is not to be used."""
+    """Mark the integration tier (``make test-fast`` leaves it out); keep a
+    module whose tests share a module fixture on one worker (``--dist
+    loadgroup``: set up once, and what its tests count together stays in one
+    process); leave out the network tests where the network is not to be used."""
+    seen = collections.Counter(item.nodeid for item in items)
     for item in items:
+        if seen[item.nodeid] > 1 and not item.nodeid.endswith("]"):
+            # schemathesis names each operation's test alike: workers, which know a
+            # test by its node id, would run one of them
+            if hasattr(item, "_id"):  # pytest 9 keeps the node id as a NodeId
+                item._id = item.parent.id.child(item.name)  # type: ignore[union-attr]
+            else:
+                item._nodeid = f"{item.nodeid.rpartition('::')[0]}::{item.name}"
         if _integration(item):
             item.add_marker(pytest.mark.integration)
+        if _module_fixture(item):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
     if network_allowed():
         return
     offline = [i for i in items if i.get_closest_marker("network") is None]

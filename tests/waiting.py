@@ -17,17 +17,22 @@ if TYPE_CHECKING:
 T = TypeVar("T")
 
 
-def wait_until(predicate: Callable[[], T], timeout: float, what: str, poll: float = 0.01) -> T:
+def wait_until(predicate: Callable[[], T], timeout: float, what: str, poll: float = 0.1) -> T:
     """Poll ``predicate`` until it returns something truthy, and return that;
-    fail with ``what`` (what was awaited) after ``timeout`` seconds."""
+    fail with ``what`` (what was awaited) after ``timeout`` seconds. The first
+    looks come 5 ms apart and the gaps grow to ``poll``: a quick event is seen
+    at once, and a long wait on an HTTP answer does not spend the CPU that
+    parallel workers share asking for it a hundred times a second."""
     deadline = time.monotonic() + timeout
+    gap = min(0.005, poll)
     while True:
         value = predicate()
         if value:
             return value
         if time.monotonic() >= deadline:
             raise AssertionError(f"timed out after {timeout:g}s waiting for {what}")
-        time.sleep(poll)
+        time.sleep(gap)
+        gap = min(poll, gap * 1.5)
 
 
 def step_until(

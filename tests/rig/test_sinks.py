@@ -181,7 +181,9 @@ def test_a_rigs_sinks_get_every_result_in_order_and_a_failing_one_costs_nothing(
         assert plain.kinds()[0] == "settings"
         first = plain.events[0][1]
         assert first["rig"] == "sinks" and first["matcher"]["num_disparities"] == 64
-        assert plain.events[1][3] == tuple(reversed(config.image_size))  # full-frame depth
+        # (a health report, once a second, may come before a first result that is slow)
+        result = next(e for e in plain.events if e[0] == "result")
+        assert result[3] == tuple(reversed(config.image_size))  # full-frame depth
 
 
 @pytest.mark.slow

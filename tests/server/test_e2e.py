@@ -27,16 +27,16 @@ STARTED = time.monotonic()  # before the service of this module starts
 def service() -> Iterator[httpx.Client]:
     with serve(timeout_s=5.0) as running:
         client = running.client
-        # the steady state: pairs flowing and the first row check done
+        # the steady state: pairs flowing
         wait_until(
-            lambda: (
-                (d := client.get("/rigs/sim").json())["health"]["pairing"]["pairs"] > 10
-                and d["rectification_error_px"] is not None
-            ),
+            lambda: client.get("/rigs/sim").json()["health"]["pairing"]["pairs"] > 10,
             60,
-            "ten pairs and a row check",
+            "ten pairs",
         )
         yield client
+
+
+WATCHER_S = 240.0  # a lowest-priority watcher's first result on a loaded machine
 
 
 def ranges(scan: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -180,6 +180,13 @@ def test_unknown_rig_is_404_naming_the_rigs(service: httpx.Client) -> None:
 
 
 def test_rectification_error_is_watched(service: httpx.Client) -> None:
+    # the row check runs at the lowest priority: it takes only time the rig leaves
+    # idle, which parallel test workers leave little of (about a minute here)
+    wait_until(
+        lambda: service.get("/rigs/sim").json()["rectification_error_px"] is not None,
+        WATCHER_S,
+        "a first row check",
+    )
     value = service.get("/rigs/sim").json()["rectification_error_px"]
     assert value < 0.3  # exact calibration: rows agree
 
