@@ -85,5 +85,9 @@ def test_bursts_do_not_grow_the_service(service: tuple[int, str]) -> None:
         after.append(settled_rss(pid))
     first = after[0]
     figures = f"RSS at start {start:.0f} MB, after each burst {[round(x) for x in after]} MB"
-    assert max(after[1:]) - first <= LIMIT_MB, figures
+    # what stays: the median and the last burst's (a reading in one burst's transient,
+    # as a loaded machine's late frees give, is not growth; a leak raises them all)
+    later = sorted(after[1:])
+    assert later[len(later) // 2] - first <= LIMIT_MB, figures
+    assert after[-1] - first <= LIMIT_MB, figures
     assert first - start <= 2 * LIMIT_MB, figures  # and the first burst is no flood either

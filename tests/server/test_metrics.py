@@ -80,21 +80,16 @@ def faulty_rig(name: str = "sim") -> ConfigFile:
 
 @pytest.fixture(scope="module")
 def client() -> Iterator[TestClient]:
-    # the watchers (the row check the metrics show) at normal priority: at the lowest
-    # (tests/rig/test_managed.py proves they run there) they take only idle time,
-    # which parallel test workers leave little of
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setattr("rigsync.rig.managed.lower_priority", lambda: None)
-        with TestClient(create_app(faulty_rig())) as c:
-            wait_until(
-                lambda: (
-                    c.get("/rigs/sim").json()["health"]["pairing"]["pairs"] > 10
-                    and c.get("/rigs/sim").json()["state"] == "running"
-                ),
-                60,
-                "ten pairs from the sim rig, running",
-            )
-            yield c
+    with TestClient(create_app(faulty_rig())) as c:
+        wait_until(
+            lambda: (
+                c.get("/rigs/sim").json()["health"]["pairing"]["pairs"] > 10
+                and c.get("/rigs/sim").json()["state"] == "running"
+            ),
+            60,
+            "ten pairs from the sim rig, running",
+        )
+        yield c
 
 
 def test_every_required_metric_with_its_type(client: TestClient) -> None:
@@ -107,7 +102,7 @@ def test_every_required_metric_with_its_type(client: TestClient) -> None:
         lambda: (
             ("rigsync_rectification_error_pixels", frozenset({("rig", "sim")})) in scrape(client)
         ),
-        60,
+        240,  # the row check runs at the lowest priority: minutes beside busy test workers
         "the first row check",
     )
     samples = scrape(client)

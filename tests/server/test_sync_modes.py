@@ -178,16 +178,18 @@ def test_skewed_cameras_pair_correctly_and_the_skew_is_measured(sync: str) -> No
 def test_a_silent_trigger_degrades_the_rig_and_it_recovers() -> None:
     # exposures 30..89 are never fired: the trigger is silent for 3 s from scene time 1.5 s
     silent = {"trigger_silent_at_s": 1.5, "trigger_silent_for_s": 3.0}
-    with sim_rig("silent-trigger", "trigger", **silent) as run:
-        rt = run.rt
-        wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to run")
-        reason = wait_until(
-            lambda: rt.state is RigState.DEGRADED and rt.reason, 60, "the rig to degrade"
+    with sim_rig("silent-trigger", "trigger", paused=True, **silent) as run:
+        rt, clock, t0 = run.rt, run.clock, run.t0  # in steps: the same on a loaded machine
+        step_until(clock, lambda: rt.state is RigState.RUNNING, 1.5, "the rig to run")
+        reason = step_until(
+            clock, lambda: rt.state is RigState.DEGRADED and rt.reason, 4.5, "the rig to degrade"
         )
+        assert clock.monotonic() - t0 >= 1.5 + rt.STALL_S  # once no pair came for the limit
         assert "no stereo pair" in reason, reason
         assert f"trigger {rt.trigger.name}: no pulse for " in reason, reason  # what went quiet
-        wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to recover")
-        wait_until(lambda: run.pairs and codes(run.pairs[-1])[0] >= 110, 60, "pairs past 110")
+        step_until(clock, lambda: rt.state is RigState.RUNNING, 3.0, "the rig to recover")
+        assert clock.monotonic() - t0 >= 4.5  # not before the pulses came back
+        step_until(clock, lambda: run.pairs and codes(run.pairs[-1])[0] >= 110, 3, "pairs past 110")
         timeouts = rt.health["trigger"].timeouts
     seen = assert_no_mixed_pair(run.pairs)
     assert seen[0] < 30, f"no pair before the silence: the test proves nothing ({seen[:3]})"
