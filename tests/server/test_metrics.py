@@ -351,10 +351,12 @@ def test_a_rig_added_over_http_is_tracked_and_forgotten(caplog: pytest.LogCaptur
             lambda: (
                 (r := client.get("/rigs/two/health").json())["state"]["state"] == "running"
                 and r["rates"]["window_s"]
+                # past its start: a loaded machine takes seconds to open it
+                and 5.0 < r["rates"]["trigger_pulses"] < 15.0
                 and r
             ),
-            60,
-            "the added rig running, with rates",
+            120,
+            "the added rig running, with a 10 Hz trigger rate",
         )
         assert 5.0 < h["rates"]["trigger_pulses"] < 15.0, h["rates"]
         pairs_key = ("rigsync_pairs_total", frozenset({("rig", "two")}))

@@ -112,7 +112,8 @@ def test_index_links_are_paths_whatever_the_host_header(service: Service) -> Non
     assert "evil" not in r.text
     for link in links.values():
         assert link.startswith("/") and not link.startswith("//")
-        assert service.client.get(link).status_code == 200, link
+        # (a result route answers 503 until the rig's first result: wait for it)
+        wait_until(lambda link=link: service.client.get(link).status_code == 200, 60, link)
 
 
 def test_head_answers_like_get_without_a_body(service: Service) -> None:
