@@ -33,8 +33,9 @@ system-deps:
 
 # Parallel workers (pytest-xdist), one per core; a module with a module fixture
 # stays on one worker (tests/conftest.py). Each worker runs OpenCV and BLAS on
-# one thread, since workers that each spread over every core only fight for them. Tests that need the package index run under CI=true or
-# RIGSYNC_TEST_NETWORK=1 (CI sets CI=true).
+# one thread, since workers that each spread over every core only fight for them.
+# Tests that need the package index run under CI=true or RIGSYNC_TEST_NETWORK=1
+# (CI sets CI=true).
 TEST_WORKERS ?= auto
 PYTEST := OPENCV_FOR_THREADS_NUM=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup

@@ -44,8 +44,6 @@ class Clock:
     """Real time: :func:`time.monotonic_ns`, :func:`time.time_ns` and the
     blocking calls of :mod:`threading` and :mod:`queue`, unchanged."""
 
-    simulated = False
-
     def monotonic_ns(self) -> int:
         return time.monotonic_ns()
 
@@ -116,7 +114,6 @@ class SimClock(Clock):
     docstring); ``start_s`` is where the monotonic clock starts, ``wall_start_s``
     the UNIX time it stands for."""
 
-    simulated = True
     poll_s = 0.001  # how often a plain Event or Queue is looked at, in simulated time
 
     def __init__(
@@ -154,27 +151,28 @@ class SimClock(Clock):
             finally:
                 with self._cond:
                     self._actors.discard(threading.get_ident())
-                    self._busy -= 1
-                    self._advance_if_idle()
+                self._release()
 
         return _SimThread(self, run, name)
 
-    def _started(self) -> None:
+    def _hold(self) -> None:
+        """One more busy thread: time waits for it."""
         with self._cond:
             self._busy += 1
 
-    @contextmanager
-    def held(self) -> Iterator[None]:
-        self._started()
-        try:
-            yield
-        finally:
-            self._failed_start()
-
-    def _failed_start(self) -> None:
+    def _release(self) -> None:
+        """One busy thread fewer: time may move on."""
         with self._cond:
             self._busy -= 1
             self._advance_if_idle()
+
+    @contextmanager
+    def held(self) -> Iterator[None]:
+        self._hold()
+        try:
+            yield
+        finally:
+            self._release()
 
     # -- waiting --------------------------------------------------------------------
     def sleep(self, seconds: float) -> None:
@@ -331,11 +329,11 @@ class _SimThread(threading.Thread):
         self._clock = clock
 
     def start(self) -> None:
-        self._clock._started()
+        self._clock._hold()
         try:
             super().start()
         except BaseException:
-            self._clock._failed_start()
+            self._clock._release()
             raise
 
 

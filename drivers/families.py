@@ -385,7 +385,7 @@ def build_rig(config: Any, clock: Clock | None = None) -> RigParts:
     devices run on, for a family whose ``build`` takes a ``clock`` (the sim
     family: a simulated clock in tests); real devices run on real time."""
     family = family_for(config.kind, rig=config.name)
-    if clock is None:
+    if clock is None or clock is REAL:
         return family.build(config)
     if "clock" not in inspect.signature(family.build).parameters:
         raise ValueError(

@@ -112,7 +112,6 @@ class ManagedRig:
         """``clock``: the time the rig runs on (its devices', given to the family);
         by default real time. A simulated clock runs a sim rig in tests."""
         self.config = config
-        self._clock_given = clock
         self.clock = clock if clock is not None else REAL
         if clock is not None:
             wall_offset_ns = clock.time_ns() - clock.monotonic_ns()
@@ -200,7 +199,7 @@ class ManagedRig:
     def _start(self) -> None:
         try:
             # the rig kind's family: nothing opened yet
-            parts = build_rig(self.config, self._clock_given)
+            parts = build_rig(self.config, self.clock)
         except (DeviceError, ValueError) as exc:
             self.error = str(exc)
             log.error("rig %s: cannot start: %s", self.name, exc)

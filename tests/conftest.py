@@ -64,19 +64,21 @@ INTEGRATION_FOLDERS = ("hil", "firmware", "server", "client", os.path.join("driv
 INTEGRATION_IMPORTS = ("subprocess", "tests.serving", "tests.server.browser", "tests.client.live")
 
 
-def _integration(item: pytest.Item) -> bool:
-    path = str(item.path.relative_to(Path(__file__).parent))
-    if path.startswith(INTEGRATION_FOLDERS):
-        return True
-    module = getattr(item, "module", None)
-    if module is None:
-        return False
-    names = vars(module)
-    return any(
-        getattr(value, "__name__", None) in INTEGRATION_IMPORTS
-        or getattr(value, "__module__", None) in INTEGRATION_IMPORTS
-        for value in names.values()
-    )
+def _integration(item: pytest.Item, modules: dict[Path, bool]) -> bool:
+    """Whether ``item``'s module is of the integration tier (``modules``: the
+    answers so far, one per module, since every test of a module shares it)."""
+    if item.path not in modules:
+        path = str(item.path.relative_to(Path(__file__).parent))
+        module = getattr(item, "module", None)
+        modules[item.path] = path.startswith(INTEGRATION_FOLDERS) or (
+            module is not None
+            and any(
+                getattr(value, "__name__", None) in INTEGRATION_IMPORTS
+                or getattr(value, "__module__", None) in INTEGRATION_IMPORTS
+                for value in vars(module).values()
+            )
+        )
+    return modules[item.path]
 
 
 def _module_fixture(item: pytest.Item) -> bool:
@@ -93,6 +95,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     loadgroup``: set up once, and what its tests count together stays in one
     process); leave out the network tests where the network is not to be used."""
     seen = collections.Counter(item.nodeid for item in items)
+    modules: dict[Path, bool] = {}
     for item in items:
         if seen[item.nodeid] > 1 and not item.nodeid.endswith("]"):
             # schemathesis names each operation's test alike: workers, which know a
@@ -101,7 +104,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
                 item._id = item.parent.id.child(item.name)  # type: ignore[union-attr]
             else:
                 item._nodeid = f"{item.nodeid.rpartition('::')[0]}::{item.name}"
-        if _integration(item):
+        if _integration(item, modules):
             item.add_marker(pytest.mark.integration)
         if _module_fixture(item):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
