@@ -232,7 +232,7 @@ def room_around(path: ScriptedPath, seed: int = 0, margin_m: float = 2.5) -> Sce
         a = np.array([centre[0] - half, top, centre[2] - half], np.float32)
         b = np.array([centre[0] + half, y1, centre[2] + half], np.float32)
         surfaces.append(_Box(a, b, pillar_tex, 0.01))
-    scene.static.extend(surfaces)
+    scene.add_static(surfaces)
     return scene
 
 

@@ -14,11 +14,18 @@ y down, z forward). The ray parameter of a ray ``C + t·d`` with
 truth depth falls out of the intersection directly.
 
 Static surfaces are rendered once per camera and cached; moving boxes are
-ray-cast only inside their projected bounding box each frame.
+ray-cast only inside their projected bounding box each frame. The static
+render of a camera is also kept for the next view of the same scene through
+the same camera (:data:`STATIC_RENDERS_KEPT`): a rig rebuilt after a settings
+change, or started again, renders its world in no time instead of seconds.
 """
 
 from __future__ import annotations
 
+import functools
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -110,9 +117,11 @@ class EquirectCamera:
         return dirs.astype(np.float32)
 
 
+@functools.lru_cache(maxsize=64)
 def make_texture(seed: int, size: int = 512) -> np.ndarray:
     """A seamless band-limited noise tile in [0, 1]: octaves of Gaussian-filtered
-    white noise, filtered in the Fourier domain so the tile wraps without seams."""
+    white noise, filtered in the Fourier domain so the tile wraps without seams.
+    Read-only and shared: the same seed gives the same tile, made once."""
     rng = np.random.default_rng(seed)
     fy = np.fft.fftfreq(size)[:, None]
     fx = np.fft.fftfreq(size)[None, :]
@@ -123,7 +132,12 @@ def make_texture(seed: int, size: int = 512) -> np.ndarray:
         octave = np.fft.ifft2(noise * np.exp(-2.0 * (np.pi * sigma) ** 2 * f2)).real
         tile += weight * octave / octave.std()
     lo, hi = np.percentile(tile, [1.0, 99.0])
-    return np.clip((tile - lo) / (hi - lo) * 0.8 + 0.1, 0.0, 1.0).astype(np.float32)
+    return _frozen(np.clip((tile - lo) / (hi - lo) * 0.8 + 0.1, 0.0, 1.0).astype(np.float32))
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
 
 
 def _sample(texture: np.ndarray, s_m: np.ndarray, r_m: np.ndarray, texel_m: float) -> np.ndarray:
@@ -213,6 +227,17 @@ class Scene:
             self.static.append(self._box(config.box, make_texture(seed * 7 + 3)))
         self._moving = list(config.moving_boxes)
         self._moving_textures = [make_texture(seed * 7 + 4 + i) for i in range(len(self._moving))]
+        # what the static surfaces are made of, for reusing a camera's static render
+        # (None once surfaces are added by hand: they are not described by the config)
+        static = config.model_dump_json(
+            include={"seed", "wall_distance_m", "ground"} | {"ground_height_m", "box"}
+        )
+        self.static_key: str | None = static
+
+    def add_static(self, surfaces: list[_Box | _Plane]) -> None:
+        """More static surfaces (a room around a scripted path, say)."""
+        self.static.extend(surfaces)
+        self.static_key = None
 
     @staticmethod
     def _box(box: BoxConfig, texture: np.ndarray) -> _Box:
@@ -268,13 +293,26 @@ class SceneView:
         self.scene = scene
         self.camera = camera
         self.s = supersample
-        origin = camera.C.astype(np.float32)
-        self._origin = origin
-        self._rays_hi = camera.rays(supersample)
-        self._rays_1 = self._rays_hi if supersample == 1 else camera.rays(1)
-        self._static_hi, self._static_depth_hi = Scene.cast(scene.static, origin, self._rays_hi)
-        _, self._static_depth = Scene.cast(scene.static, origin, self._rays_1)
-        self._static_image = self._downsample(self._static_hi)
+        self._origin = camera.C.astype(np.float32)
+        (
+            self._rays_hi,
+            self._rays_1,
+            self._static_hi,
+            self._static_depth_hi,
+            self._static_depth,
+            self._static_image,
+        ) = _static_render(scene, camera, supersample, self._render_static)
+
+    def _render_static(self) -> _StaticRender:
+        """The rays and the static part of the image: seconds at 752x480."""
+        origin, s, camera = self._origin, self.s, self.camera
+        rays_hi = camera.rays(s)
+        rays_1 = rays_hi if s == 1 else camera.rays(1)
+        static_hi, static_depth_hi = Scene.cast(self.scene.static, origin, rays_hi)
+        _, static_depth = Scene.cast(self.scene.static, origin, rays_1)
+        image = self._downsample(static_hi)
+        arrays = (rays_hi, rays_1, static_hi, static_depth_hi, static_depth, image)
+        return tuple(_frozen(a) for a in arrays)  # type: ignore[return-value]
 
     def _downsample(self, hi: np.ndarray) -> np.ndarray:
         if self.s == 1:
@@ -319,6 +357,53 @@ class SceneView:
             t1, _ = box.intersect(self._origin, self._rays_1[v0:v1, u0:u1])
             depth[v0:v1, u0:u1] = np.minimum(depth[v0:v1, u0:u1], t1)
         return self._downsample(hi), depth
+
+
+_StaticRender = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+STATIC_RENDERS_KEPT = 4  # cameras (two rigs' pairs); about 36 MB each at 752x480, supersample 2
+_static_renders: OrderedDict[tuple, _StaticRender] = OrderedDict()
+_static_lock = threading.Lock()
+
+
+def _camera_key(camera: PinholeCamera | EquirectCamera) -> tuple:
+    if isinstance(camera, PinholeCamera):
+        arrays = (camera.K, camera.D, camera.R, camera.C)
+        return (
+            "pinhole",
+            camera.width,
+            camera.height,
+            *(np.asarray(a, np.float64).tobytes() for a in arrays),
+        )
+    return (
+        "equirect",
+        camera.width,
+        camera.height,
+        camera.vfov_deg,
+        np.asarray(camera.C, np.float64).tobytes(),
+    )
+
+
+def _static_render(
+    scene: Scene,
+    camera: PinholeCamera | EquirectCamera,
+    supersample: int,
+    render: Callable[[], _StaticRender],
+) -> _StaticRender:
+    """``render()``, or what it gave for the same static scene, camera and
+    supersampling (the arrays are read-only, so views may share them)."""
+    if scene.static_key is None:
+        return render()
+    key = (scene.static_key, _camera_key(camera), supersample)
+    with _static_lock:
+        if key in _static_renders:
+            _static_renders.move_to_end(key)
+            return _static_renders[key]
+    arrays = render()
+    with _static_lock:
+        _static_renders[key] = arrays
+        while len(_static_renders) > STATIC_RENDERS_KEPT:
+            _static_renders.popitem(last=False)
+    return arrays
 
 
 @dataclass(frozen=True)

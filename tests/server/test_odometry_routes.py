@@ -376,10 +376,14 @@ def test_ome3_waits_for_the_rotation_and_uses_it(client: TestClient) -> None:
     # a rotation the images contradict (the rig has not turned): ome3 takes it as
     # given, so the points no longer reproject and tracking is lost
     client.put("/rigs/imu/odometry/rotation", json={"quaternion": q})
-    turned = next_pose(client, "imu", at_rest["seq"])
-    while turned["ok"] and turned["resets"] == lost:
-        turned = next_pose(client, "imu", turned["seq"])
-    assert not turned["ok"] or turned["resets"] > lost
+    newest = [next_pose(client, "imu", at_rest["seq"])]
+
+    def lost_tracking() -> bool:
+        if newest[-1]["ok"] and newest[-1]["resets"] == lost:
+            newest.append(next_pose(client, "imu", newest[-1]["seq"]))
+        return not newest[-1]["ok"] or newest[-1]["resets"] > lost
+
+    wait_until(lost_tracking, LIVE_S, "tracking lost under a contradicting rotation")
 
 
 def test_rotation_is_taken_but_unused_by_pnp(client: TestClient) -> None:
