@@ -3,6 +3,11 @@ a subprocess (uvicorn, its own threads and memory) on a free port, given a
 config file and environment, waited on until it answers what the test needs
 (by default the first scan of the sim rig).
 
+``rate_hz`` runs the built-in sim rig at another trigger rate (a config file
+of its own, in a temporary folder): a test that needs results, not 20 of them
+a second, leaves the CPU to the tests beside it, since each pair costs a
+full depth pipeline.
+
 Its output is read as it comes by a thread of its own, so a chatty service
 never blocks on a full pipe, and a service that exits early fails the test
 with what it said. Unless the test names one, the service gets a fixed token
@@ -14,6 +19,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
@@ -61,7 +67,14 @@ class Service:
         env: Mapping[str, str | None] | None = None,
         token: str | None = TOKEN,
         timeout_s: float = 10.0,
+        rate_hz: float | None = None,
     ) -> None:
+        self._folder: tempfile.TemporaryDirectory[str] | None = None
+        if rate_hz is not None:
+            assert config is None, "rate_hz is the built-in sim rig's; a config file has its own"
+            self._folder = tempfile.TemporaryDirectory(prefix="rigsync-serve-")
+            config = Path(self._folder.name) / "rigs.yaml"
+            config.write_text(sim_at(rate_hz))
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.token = token
@@ -123,6 +136,14 @@ class Service:
             self.proc.kill()
             self.proc.wait()
         self._reader.join(timeout=5)
+        if self._folder is not None:
+            self._folder.cleanup()
+
+
+def sim_at(rate_hz: float, name: str = "sim") -> str:
+    """A config file's text: the built-in sim rig, triggered at ``rate_hz``."""
+    trigger = f'{{port: "sim://", rate_hz: {rate_hz}}}'
+    return f"rigs:\n  - kind: sim\n    name: {name}\n    trigger: {trigger}\n"
 
 
 @contextmanager
@@ -134,10 +155,12 @@ def serve(
     until: Check | None = None,
     what: str = "a first scan from the sim rig",
     timeout_s: float = 10.0,
+    rate_hz: float | None = None,
 ) -> Iterator[Service]:
     """A running ``rigsync serve`` (``--config config``, or the built-in sim
-    rig), ready by ``until`` (default :func:`first_scan`), stopped on exit."""
-    service = Service(config, env=env, token=token, timeout_s=timeout_s)
+    rig, at ``rate_hz`` if given), ready by ``until`` (default
+    :func:`first_scan`), stopped on exit."""
+    service = Service(config, env=env, token=token, timeout_s=timeout_s, rate_hz=rate_hz)
     try:
         service.wait(until or first_scan(), what)
         yield service

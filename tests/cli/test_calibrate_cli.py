@@ -216,8 +216,8 @@ def test_guided_calibration_from_a_running_sim_rig(tmp_path: Path) -> None:
     cfg = tmp_path / "rig.yaml"
     cfg.write_text(
         "rigs:\n  - name: cal\n    kind: sim\n"
-        # 10 Hz: frames enough for every pose, and half the matching of 20 Hz
-        '    trigger: {port: "sim://", rate_hz: 10.0}\n'
+        # 5 Hz: frames enough for every pose (2.5 each), and a quarter of 20 Hz's matching
+        '    trigger: {port: "sim://", rate_hz: 5.0}\n'
         "    sim: {box: null, board: {hold_s: 0.5, poses: 20}}\n"
     )
     port = free_port()

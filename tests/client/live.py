@@ -16,11 +16,15 @@ TOKEN = "streams-test-token-0123456789abcdef"
 
 
 @contextmanager
-def live_service(min_pairs: int = 10, token: str = TOKEN) -> Iterator[str]:
-    """The base URL of a running service whose sim rig has published
-    ``min_pairs`` pairs; changes need ``token``."""
+def live_service(
+    min_pairs: int = 10, token: str = TOKEN, rate_hz: float | None = None
+) -> Iterator[str]:
+    """The base URL of a running service whose sim rig (triggered at
+    ``rate_hz``, by default the built-in 20 Hz) has published ``min_pairs``
+    pairs; changes need ``token``."""
     with serve(
         token=token,
+        rate_hz=rate_hz,
         until=processed_at_least(min_pairs),
         what=f"{min_pairs} processed pairs from the sim rig",
         timeout_s=5.0,

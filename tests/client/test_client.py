@@ -19,7 +19,7 @@ BOX_M = 4.0
 
 @pytest.fixture(scope="module")
 def rc() -> Iterator[RigClient]:
-    with live_service() as url, RigClient(url) as client:
+    with live_service(rate_hz=5.0) as url, RigClient(url) as client:
         yield client
 
 

@@ -27,6 +27,9 @@ pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make tes
 
 SimRig = rig_model("sim")
 WATCHER_S = 180.0  # a lowest-priority watcher's result on a loaded machine
+# a quarter of the sim trigger's 20 Hz: each pair costs a depth pipeline, and
+# what these tests assert needs pairs, not many of them
+SLOW = {"port": "sim://", "rate_hz": 5.0}
 
 
 @pytest.fixture
@@ -42,7 +45,9 @@ ZedRig = rig_model("zed")
 
 
 def test_a_rig_that_cannot_be_built_fails_alone() -> None:
-    config = ConfigFile(rigs=[ZedRig(name="uav", kind="zed"), SimRig(name="sim2", kind="sim")])
+    config = ConfigFile(
+        rigs=[ZedRig(name="uav", kind="zed"), SimRig(name="sim2", kind="sim", trigger=SLOW)]
+    )
     with TestClient(create_app(config)) as client:
         rigs = {r["name"]: r for r in client.get("/rigs").json()}
         assert rigs["uav"]["state"] == "failed"
@@ -71,7 +76,12 @@ def test_a_bug_in_a_rig_family_fails_that_rig_not_the_service(monkeypatch) -> No
         return real(config, clock)
 
     monkeypatch.setattr(manager_module, "build_rig", build)
-    config = ConfigFile(rigs=[SimRig(name="buggy", kind="sim"), SimRig(name="sim2", kind="sim")])
+    config = ConfigFile(
+        rigs=[
+            SimRig(name="buggy", kind="sim", trigger=SLOW),
+            SimRig(name="sim2", kind="sim", trigger=SLOW),
+        ]
+    )
     with TestClient(create_app(config)) as client:
         rig = client.get("/rigs/buggy").json()
         assert rig["state"] == "failed"
@@ -94,7 +104,10 @@ def test_obstacle_thread_sends_persisted_obstacles_over_udp() -> None:
         sock.settimeout(60.0)  # the obstacle thread runs at the lowest priority: load starves it
         port = sock.getsockname()[1]
         rig = SimRig(
-            name="udp", kind="sim", obstacles={"enabled": True, "udp": f"127.0.0.1:{port}"}
+            name="udp",
+            kind="sim",
+            trigger=SLOW,
+            obstacles={"enabled": True, "udp": f"127.0.0.1:{port}"},
         )
         managed = ManagedRig(rig, time.time_ns() - time.monotonic_ns())
         managed.start()
@@ -118,7 +131,7 @@ def test_watchers_run_at_the_lowest_priority_and_workers_do_not() -> None:
     import threading
 
     managed = ManagedRig(
-        SimRig(name="nice", kind="sim", obstacles={"enabled": True}),
+        SimRig(name="nice", kind="sim", trigger=SLOW, obstacles={"enabled": True}),
         time.time_ns() - time.monotonic_ns(),
     )
     managed.start()
@@ -144,7 +157,9 @@ def test_watchers_run_at_the_lowest_priority_and_workers_do_not() -> None:
 def test_rig_workers_split_the_cores_between_them(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(os, "cpu_count", lambda: 4)
     assert [worker_cores(n) for n in (1, 2, 3, 4, 8)] == [4, 2, 1, 1, 1]
-    managed = ManagedRig(SimRig(name="cores", kind="sim"), time.time_ns() - time.monotonic_ns())
+    managed = ManagedRig(
+        SimRig(name="cores", kind="sim", trigger=SLOW), time.time_ns() - time.monotonic_ns()
+    )
     managed.start()
     try:
         assert managed.workers == 2
@@ -180,6 +195,7 @@ def test_autorect_turns_the_maps_back_in_a_running_rig(tmp_path) -> None:
     rig = SimRig(
         name="knock",
         kind="sim",
+        trigger=SLOW,
         calibration=calib,
         sim={"right_rotation_deg": (rx + 0.3, ry, rz)},
         autorect={"apply_above_px": 0.5, "check_s": 1.0},
@@ -217,7 +233,11 @@ def test_without_autorect_a_turned_camera_is_only_measured(tmp_path) -> None:
     save_calibration(calib, StereoCalibration.of_geometry(stereo_geometry(truth, 752, 480)))
     rx, ry, rz = truth.right_rotation_deg
     rig = SimRig(
-        name="knock2", kind="sim", calibration=calib, sim={"right_rotation_deg": (rx + 0.3, ry, rz)}
+        name="knock2",
+        kind="sim",
+        trigger=SLOW,
+        calibration=calib,
+        sim={"right_rotation_deg": (rx + 0.3, ry, rz)},
     )
     managed = ManagedRig(rig, offset_ns())
     managed.RECTIFICATION_CHECK_S = 1.0
@@ -245,7 +265,9 @@ def test_a_failing_watcher_is_counted_shown_and_carries_on(monkeypatch) -> None:
         return real(*args, **kwargs)
 
     monkeypatch.setattr(manager_module, "detect_in", flaky)
-    config = ConfigFile(rigs=[SimRig(name="flaky", kind="sim", obstacles={"enabled": True})])
+    config = ConfigFile(
+        rigs=[SimRig(name="flaky", kind="sim", trigger=SLOW, obstacles={"enabled": True})]
+    )
     with TestClient(create_app(config)) as client:
         managed = client.app.state.manager.get("flaky")
         wait_until(lambda: managed.obstacles is not None, 60, "a report after the failures")
@@ -270,7 +292,7 @@ def test_obstacles_are_clustered_once_per_pair_for_any_number_of_clients(monkeyp
         return real(latest, *args, **kwargs)
 
     monkeypatch.setattr(manager_module, "detect_in", counting)
-    config = ConfigFile(rigs=[SimRig(name="many", kind="sim")])
+    config = ConfigFile(rigs=[SimRig(name="many", kind="sim", trigger=SLOW)])
     with TestClient(create_app(config)) as client:
         wait_until(lambda: client.get("/rigs/many/scans/latest").status_code == 200, 60, "a pair")
         # a first request waits 5 s for on-request clustering, which takes the time the rig
@@ -298,7 +320,7 @@ def test_obstacles_are_clustered_once_per_pair_for_any_number_of_clients(monkeyp
 
 
 def test_results_read_stale_once_the_rig_stops_producing() -> None:
-    config = ConfigFile(rigs=[SimRig(name="stale", kind="sim")])
+    config = ConfigFile(rigs=[SimRig(name="stale", kind="sim", trigger=SLOW)])
     with TestClient(create_app(config)) as client:
         wait_until(lambda: client.get("/rigs/stale/scans/latest").status_code == 200, 60, "a pair")
         fresh = client.get("/rigs/stale/scans/latest").json()
@@ -328,7 +350,9 @@ def test_stop_names_the_threads_that_did_not_end(monkeypatch) -> None:
 
     monkeypatch.setattr(manager_module, "detect_in", stuck)
     monkeypatch.setattr(ManagedRig, "JOIN_S", 0.5)
-    managed = ManagedRig(SimRig(name="stuck", kind="sim", obstacles={"enabled": True}), offset_ns())
+    managed = ManagedRig(
+        SimRig(name="stuck", kind="sim", trigger=SLOW, obstacles={"enabled": True}), offset_ns()
+    )
     managed.start()
     try:
         wait_until(entered.is_set, 60, "the obstacle thread clustering")
@@ -343,7 +367,9 @@ def test_a_covered_camera_degrades_the_rig_and_reads_as_unknown() -> None:
     """The left lens covered for 2 s: while it is, the rig is degraded with the
     reason, its scans hold no ranges and the hint says unknown, never free
     space; uncovered, the rig runs and sees the box again."""
-    rig = SimRig(name="cover", kind="sim", sim={"cover_at_s": 3.0, "cover_for_s": 2.0})
+    rig = SimRig(
+        name="cover", kind="sim", trigger=SLOW, sim={"cover_at_s": 3.0, "cover_for_s": 2.0}
+    )
     config = ConfigFile(rigs=[rig])
     with TestClient(create_app(config)) as client:
         managed = client.app.state.manager.get("cover")

@@ -23,6 +23,7 @@ from tests.server.browser import (
     near_colour,
     require_browser,
 )
+from tests.serving import sim_at
 from tests.waiting import wait_until
 
 TRACE = (0x35, 0xD0, 0xFF)  # the scan plots' colour for returns
@@ -32,9 +33,13 @@ LIVE_S = 30.0  # how long the page may take to show live data on a loaded machin
 
 
 @pytest.fixture(scope="module")
-def service() -> Iterator[Service]:
+def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    """The built-in sim rig at 5 Hz: the page has results to draw, and the
+    CPU is left to the browser and the tests beside it."""
     require_browser()
-    svc = Service(free_port())
+    path = tmp_path_factory.mktemp("dashboard") / "rigs.yaml"
+    path.write_text(sim_at(5.0))
+    svc = Service(free_port(), config=path)
     svc.start()
     try:
         yield svc

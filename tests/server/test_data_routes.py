@@ -228,7 +228,7 @@ def test_wait_on_a_stopped_rig_is_503(stopped_app: FastAPI) -> None:
 
 @pytest.fixture(scope="module")
 def service() -> Iterator[httpx.Client]:
-    with serve() as running:
+    with serve(rate_hz=5.0) as running:  # results to read, not 20 a second
         yield running.client
 
 

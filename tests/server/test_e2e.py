@@ -20,12 +20,13 @@ from tests.waiting import wait_until
 
 BOX_M = 4.0
 WALL_M = 12.0
+RATE_HZ = 10.0  # the sim rig's trigger
 STARTED = time.monotonic()  # before the service of this module starts
 
 
 @pytest.fixture(scope="module")
 def service() -> Iterator[httpx.Client]:
-    with serve(timeout_s=5.0) as running:
+    with serve(timeout_s=5.0, rate_hz=RATE_HZ) as running:
         client = running.client
         # the steady state: pairs flowing
         wait_until(
@@ -141,10 +142,10 @@ def test_every_result_names_its_pair_in_trigger_order(service: httpx.Client) -> 
     after = service.get("/rigs/sim").json()
     seq = int(depth.headers["X-Rigsync-Seq"])
     assert before["seq"] <= seq <= after["last_seq"]
-    # 20 Hz trigger: the stamp is the pulse's wall-clock time, in step with the seq
+    # the stamp is the trigger pulse's wall-clock time, in step with the seq
     stamp_s = int(depth.headers["X-Rigsync-Stamp-Ns"]) / 1e9
     scan_stamp_s = before["stamp"]["sec"] + before["stamp"]["nanosec"] / 1e9
-    assert stamp_s - scan_stamp_s == pytest.approx((seq - before["seq"]) / 20.0, abs=0.01)
+    assert stamp_s - scan_stamp_s == pytest.approx((seq - before["seq"]) / RATE_HZ, abs=0.01)
     assert before["stale"] is False and depth.headers["X-Rigsync-Stale"] == "false"
     assert 0.0 <= before["age_s"] < 2.0
 

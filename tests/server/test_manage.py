@@ -23,7 +23,7 @@ CONFIG = """\
 rigs:
   - kind: sim
     name: sim
-    trigger: {port: "sim://", rate_hz: 10.0}
+    trigger: {port: "sim://", rate_hz: 5.0}
 """
 
 
@@ -290,7 +290,7 @@ def test_trigger_hold_and_resume(client: TestClient) -> None:
         "running": True,
     }
     next_seq(client, seq)
-    client.patch("/rigs/sim/trigger", json={"rate_hz": 10.0})
+    client.patch("/rigs/sim/trigger", json={"rate_hz": 5.0})
 
 
 # -- rigs: add, stop, start, remove --------------------------------------------------------------
@@ -494,7 +494,7 @@ BOARD_CONFIG = """\
 rigs:
   - kind: sim
     name: cal
-    trigger: {port: "sim://", rate_hz: 10.0}
+    trigger: {port: "sim://", rate_hz: 5.0}
     sim: {box: null, board: {hold_s: 0.8, poses: 40}}
 """
 # each pose is held longer than a view request takes on a loaded machine, so

@@ -62,7 +62,7 @@ def settled_rss(pid: int, timeout: float = 30.0) -> float:
 @pytest.fixture(scope="module")
 def service() -> Iterator[tuple[int, str]]:
     """The service's pid and URL."""
-    with serve() as running:
+    with serve(rate_hz=5.0) as running:  # results to answer; what is measured is the HTTP side
         yield running.pid, running.url
 
 

@@ -24,7 +24,7 @@ from tests.waiting import wait_until
 SimRig = rig_model("sim")
 
 SKEW_MS = 3.0
-RATE_HZ = 20.0  # the sim trigger's default
+RATE_HZ = 10.0  # the sim trigger's (half its default: rates to check, less CPU to spend)
 
 # every metric the issue asks for, with its Prometheus type (the parser names a
 # counter family without its _total suffix)
@@ -74,7 +74,14 @@ def scrape(client: TestClient | httpx.Client) -> Samples:
 
 def faulty_rig(name: str = "sim") -> ConfigFile:
     return ConfigFile(
-        rigs=[SimRig(name=name, kind="sim", sim={"drop_left": 0.05, "skew_ms": SKEW_MS})]
+        rigs=[
+            SimRig(
+                name=name,
+                kind="sim",
+                trigger={"port": "sim://", "rate_hz": RATE_HZ},
+                sim={"drop_left": 0.05, "skew_ms": SKEW_MS},
+            )
+        ]
     )
 
 
@@ -342,7 +349,8 @@ def test_health_follows_a_disconnected_camera() -> None:
 def test_a_rig_added_over_http_is_tracked_and_forgotten(caplog: pytest.LogCaptureFixture) -> None:
     """Health state, rates and series for a rig that was not in the config file:
     added with POST /rigs while the service runs, then removed."""
-    app = create_app(ConfigFile(rigs=[rig_model("sim")(name="sim", kind="sim")]))
+    slow = {"port": "sim://", "rate_hz": 5.0}  # the rig that was there: only there
+    app = create_app(ConfigFile(rigs=[rig_model("sim")(name="sim", kind="sim", trigger=slow)]))
     with TestClient(app) as client:
         client.headers["Authorization"] = f"Bearer {app.state.token}"
         body = {"kind": "sim", "name": "two", "trigger": {"port": "sim://", "rate_hz": 10.0}}

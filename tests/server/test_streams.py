@@ -22,13 +22,14 @@ from rigsync.drivers.sim import code
 from tests.client.live import live_service, processed
 from tests.waiting import wait_until
 
+RATE_HZ = 10.0  # the sim rig's trigger: above the MJPEG limit that a test sets (4)
 WINDOW_S = 3.0
 LIMIT_S = 60.0  # the most a stream is read while what a test counts has not come
 
 
 @pytest.fixture(scope="module")
 def base() -> Iterator[str]:
-    with live_service() as url:
+    with live_service(rate_hz=RATE_HZ) as url:
         yield url
 
 
@@ -428,7 +429,7 @@ def pair_rate(client: httpx.Client, seconds: float) -> float:
     return (n1 - n0) / (t1 - t0)
 
 
-def best_rate(client: httpx.Client, good: Callable[[float], bool], tries: int = 3) -> float:
+def best_rate(client: httpx.Client, good: Callable[[float], bool], tries: int = 5) -> float:
     """The highest pair rate of up to ``tries`` 4 s windows, stopping at a good one: a
     loaded machine slows the rig for a few seconds now and then, which lowers one window;
     a cost the rig really pays lowers them all."""
