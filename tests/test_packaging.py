@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ast
 import importlib
+import json
 import os
 import pkgutil
 import shutil
@@ -227,12 +228,33 @@ def test_the_wheels_commands_run(installed: Path, tmp_path: Path) -> None:
     version = _run([rigsync, "version"], cwd=tmp_path, timeout=120)
     assert version.returncode == 0, version.stderr
     assert version.stdout == f"rigsync {PYPROJECT['project']['version']}\n"
+    top = _run([rigsync, "--help"], cwd=tmp_path, timeout=120)
+    assert top.returncode == 0 and top.stdout.startswith("Usage: rigsync"), top.stderr
     words = command_words()
     assert {"serve", "check-config", "version", "calibrate", "depth"} <= {w[0] for w in words}
-    for command in ([], *words):
-        proc = _run([rigsync, *command, "--help"], cwd=tmp_path, timeout=120)
-        assert proc.returncode == 0, (command, proc.stderr)
-        assert proc.stdout.startswith("Usage: rigsync"), (command, proc.stdout)
+    # every subcommand's help, in one process of the installed environment (the entry
+    # point is proven above; a process per command would only repeat the imports)
+    helps = _run(
+        [str(installed / "python"), "-c", EVERY_HELP, json.dumps(words)], cwd=tmp_path, timeout=300
+    )
+    assert helps.returncode == 0, helps.stderr
+    answers = json.loads(helps.stdout)
+    assert len(answers) == len(words)
+    for command, (code, start) in zip(words, answers, strict=True):
+        assert code == 0 and start.startswith("Usage: rigsync"), (command, code, start)
+
+
+EVERY_HELP = """\
+import json, sys
+from typer.testing import CliRunner
+from rigsync.cli.main import app
+runner = CliRunner()
+answers = []
+for words in json.loads(sys.argv[1]):
+    result = runner.invoke(app, [*words, "--help"], prog_name="rigsync")
+    answers.append([result.exit_code, result.output[:200]])
+print(json.dumps(answers))
+"""
 
 
 @pytest.mark.packaging

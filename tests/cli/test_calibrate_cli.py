@@ -119,7 +119,12 @@ NARROW = {"COLUMNS": "40"}
 
 
 def test_calibrate_table(board_images: Path, tmp_path: Path) -> None:
-    result = runner.invoke(app, calibrate_args(board_images, tmp_path / "c.yaml"))
+    # the table's sections, from half the pairs (the JSON test checks the figures)
+    args = calibrate_args(board_images, tmp_path / "c.yaml")
+    args[2], args[4] = (
+        str(board_images / side / f"{side[0]}0[0-7].png") for side in ("left", "right")
+    )
+    result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     assert "rectified row error" in result.stdout and "pairs found / used" in result.stdout
     assert "model selection" in result.stdout and "chosen " in result.stdout
