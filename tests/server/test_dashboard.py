@@ -419,7 +419,10 @@ def test_trajectory_plot_draws_the_path_of_a_moving_rig(
         # straight ahead: the head right above the origin, not off to a side
         assert abs(hx - ox) < 0.1 * rise + 3, (ox, hx, rise)
         # the path is drawn from the origin to the head, and nowhere beside it
-        assert path_at(shot, box, ox, oy, r=12) > 0  # the first pose: at most a pair's step away
+        # the first pose: at most a step of the path away (a loaded machine tracks fewer
+        # pairs, so its steps are longer than a pair's)
+        step = rise / max(int(g["points"]) - 1, 1)
+        assert path_at(shot, box, ox, oy, r=max(12, round(1.5 * step))) > 0, (rise, g["points"])
         assert path_at(shot, box, hx, hy) > 0
         assert path_at(shot, box, (ox + hx) / 2, (oy + hy) / 2) > 0
         assert path_at(shot, box, (ox + hx) / 2 + 40, (oy + hy) / 2) == 0

@@ -226,7 +226,7 @@ def test_still_rig_stays_at_zero_with_tracking_kept(client: TestClient) -> None:
 
 def test_wait_answers_a_newer_pose_or_504(client: TestClient) -> None:
     seq = pose(client, "still").json()["seq"]
-    newer = {"wait": "true", "after": seq, "timeout_s": LIVE_S}  # a lowest-priority thread's
+    newer = {"wait": "true", "after": seq, "timeout_s": 30}  # the most; a lowest-priority thread
     r = client.get("/rigs/still/odometry/latest", params=newer)
     assert r.status_code == 200 and r.json()["seq"] > seq
     late = client.get(
