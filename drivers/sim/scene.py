@@ -229,10 +229,8 @@ class Scene:
         self._moving_textures = [make_texture(seed * 7 + 4 + i) for i in range(len(self._moving))]
         # what the static surfaces are made of, for reusing a camera's static render
         # (None once surfaces are added by hand: they are not described by the config)
-        static = config.model_dump_json(
-            include={"seed", "wall_distance_m", "ground"} | {"ground_height_m", "box"}
-        )
-        self.static_key: str | None = static
+        fields = {"seed", "wall_distance_m", "ground", "ground_height_m", "box"}
+        self.static_key: str | None = config.model_dump_json(include=fields)
 
     def add_static(self, surfaces: list[_Box | _Plane]) -> None:
         """More static surfaces (a room around a scripted path, say)."""

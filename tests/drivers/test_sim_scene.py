@@ -130,3 +130,26 @@ def test_moving_box_approaches() -> None:
         assert depth[H // 2, W // 2] == pytest.approx(z, abs=1e-3)
     _, depth = view.render(4.0)  # reached z_end: starts over
     assert depth[H // 2, W // 2] == pytest.approx(10.0, abs=1e-3)
+
+
+def test_a_static_render_is_shared_only_by_views_of_the_same_scene_and_camera() -> None:
+    """A rebuilt rig's views reuse the static render (seconds at 752x480); a
+    scene or camera that differs in anything renders afresh."""
+    cfg = SimConfig()
+    g = stereo_geometry(cfg, 160, 120)
+    first = SceneView(Scene(cfg), g.left, 1).render(0.0)[0]
+    again = SceneView(Scene(cfg), g.left, 1).render(0.0)[0]
+    assert again is first  # the same arrays, not a copy rendered again
+    with pytest.raises(ValueError):
+        first[0, 0] = 0.0  # read-only: no view can change another's
+    nearer = cfg.model_copy(update={"box": cfg.box.model_copy(update={"z": 3.0})})
+    others = [
+        SceneView(Scene(nearer), g.left, 1).render(0.0)[0],  # the box moved
+        SceneView(Scene(cfg), g.right, 1).render(0.0)[0],  # the other camera
+        SceneView(Scene(cfg), g.left, 2).render(0.0)[0],  # supersampled
+    ]
+    assert all(o is not first for o in others)
+    assert not np.array_equal(others[0], first) and not np.array_equal(others[1], first)
+    by_hand = Scene(cfg)
+    by_hand.add_static([])  # surfaces the config does not describe: never shared
+    assert SceneView(by_hand, g.left, 1).render(0.0)[0] is not first
