@@ -140,10 +140,10 @@ class Service:
             self._folder.cleanup()
 
 
-def sim_at(rate_hz: float, name: str = "sim") -> str:
+def sim_at(rate_hz: float) -> str:
     """A config file's text: the built-in sim rig, triggered at ``rate_hz``."""
     trigger = f'{{port: "sim://", rate_hz: {rate_hz}}}'
-    return f"rigs:\n  - kind: sim\n    name: {name}\n    trigger: {trigger}\n"
+    return f"rigs:\n  - kind: sim\n    name: sim\n    trigger: {trigger}\n"
 
 
 @contextmanager

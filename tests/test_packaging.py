@@ -238,9 +238,7 @@ def test_the_wheels_commands_run(installed: Path, tmp_path: Path) -> None:
         [str(installed / "python"), "-c", EVERY_HELP, json.dumps(words)], cwd=tmp_path, timeout=300
     )
     assert helps.returncode == 0, helps.stderr
-    answers = json.loads(helps.stdout)
-    assert len(answers) == len(words)
-    for command, (code, start) in zip(words, answers, strict=True):
+    for command, (code, start) in zip(words, json.loads(helps.stdout), strict=True):
         assert code == 0 and start.startswith("Usage: rigsync"), (command, code, start)
 
 
