@@ -144,7 +144,10 @@ def copy_ignore(folder: str, names: list[str]) -> set[str]:
 
 
 def _run(args: list[str], cwd: Path, **kwargs: Any) -> subprocess.CompletedProcess[str]:
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
+    # the installed environment's bytecode is written as its modules are first
+    # imported (the install compiles none of it), so later commands reuse it
+    dropped = ("PYTHONPATH", "PYTHONHOME", "PYTHONDONTWRITEBYTECODE")
+    env = {k: v for k, v in os.environ.items() if k not in dropped}
     env["COLUMNS"] = "200"
     return subprocess.run(
         args, cwd=cwd, env=env, capture_output=True, text=True, check=False, **kwargs
@@ -166,13 +169,23 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
     assert built.returncode == 0, built.stdout + built.stderr
     (wheel,) = dist.glob("rigsync-*.whl")
+    # this interpreter's pip installs into a venv made without one (``--python``):
+    # the venv then holds the wheel and its dependencies only, and is made in a
+    # fraction of a second rather than the seconds ensurepip takes; the install
+    # leaves bytecode to the first import (``--no-compile``), which compiles
+    # only the modules used rather than every dependency's (scipy's, matplotlib's)
     venv = root / "venv"
-    made = _run([sys.executable, "-m", "venv", str(venv)], cwd=root, timeout=300)
+    made = _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=root, timeout=300)
     assert made.returncode == 0, made.stderr
     bin_dir = venv / ("Scripts" if os.name == "nt" else "bin")
     done = _run(
-        [str(bin_dir / "python"), "-m", "pip", "install", "-q", str(wheel)], cwd=root, timeout=900
-    )
+        [
+            sys.executable, "-m", "pip", "--python", str(bin_dir / "python"),
+            "install", "-q", "--no-compile", str(wheel),
+        ],
+        cwd=root,
+        timeout=900,
+    )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
     return bin_dir
 
