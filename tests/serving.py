@@ -6,7 +6,8 @@ config file and environment, waited on until it answers what the test needs
 ``rate_hz`` runs the built-in sim rig at another trigger rate (a config file
 of its own, in a temporary folder): a test that needs results, not 20 of them
 a second, leaves the CPU to the tests beside it, since each pair costs a
-full depth pipeline.
+full depth pipeline; ``small`` runs it at 376x240 too, where the test asks
+nothing of the images' size.
 
 Its output is read as it comes by a thread of its own, so a chatty service
 never blocks on a full pipe, and a service that exits early fails the test
@@ -68,13 +69,14 @@ class Service:
         token: str | None = TOKEN,
         timeout_s: float = 10.0,
         rate_hz: float | None = None,
+        small: bool = False,
     ) -> None:
         self._folder: tempfile.TemporaryDirectory[str] | None = None
         if rate_hz is not None:
             assert config is None, "rate_hz is the built-in sim rig's; a config file has its own"
             self._folder = tempfile.TemporaryDirectory(prefix="rigsync-serve-")
             config = Path(self._folder.name) / "rigs.yaml"
-            config.write_text(sim_at(rate_hz))
+            config.write_text(sim_at(rate_hz, small=small))
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.token = token
@@ -140,10 +142,15 @@ class Service:
             self._folder.cleanup()
 
 
-def sim_at(rate_hz: float) -> str:
-    """A config file's text: the built-in sim rig, triggered at ``rate_hz``."""
+def sim_at(rate_hz: float, *, small: bool = False) -> str:
+    """A config file's text: the built-in sim rig, triggered at ``rate_hz``;
+    ``small``: at 376x240 without supersampling, a sixteenth of the render and
+    a quarter of the matching, for tests that need results but not their size."""
     trigger = f'{{port: "sim://", rate_hz: {rate_hz}}}'
-    return f"rigs:\n  - kind: sim\n    name: sim\n    trigger: {trigger}\n"
+    text = f"rigs:\n  - kind: sim\n    name: sim\n    trigger: {trigger}\n"
+    if small:
+        text += "    cameras: {width: 376, height: 240}\n    sim: {supersample: 1}\n"
+    return text
 
 
 @contextmanager
@@ -156,11 +163,14 @@ def serve(
     what: str = "a first scan from the sim rig",
     timeout_s: float = 10.0,
     rate_hz: float | None = None,
+    small: bool = False,
 ) -> Iterator[Service]:
     """A running ``rigsync serve`` (``--config config``, or the built-in sim
     rig, at ``rate_hz`` if given), ready by ``until`` (default
     :func:`first_scan`), stopped on exit."""
-    service = Service(config, env=env, token=token, timeout_s=timeout_s, rate_hz=rate_hz)
+    service = Service(
+        config, env=env, token=token, timeout_s=timeout_s, rate_hz=rate_hz, small=small
+    )
     try:
         service.wait(until or first_scan(), what)
         yield service

@@ -277,7 +277,7 @@ def test_sweep_over_a_live_rigs_pairs(tmp_path: Path) -> None:
     ref = tmp_path / "ref.csv"
     ref.write_text("u,v,distance_m,w,h\n376,240,4.0,9,9\n")
     out = tmp_path / "live"
-    with serve() as running:
+    with serve(rate_hz=5.0) as running:  # 3 pairs to read, not 20 a second
         res = runner.invoke(
             APP,
             [

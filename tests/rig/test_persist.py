@@ -31,6 +31,8 @@ rigs:
   - kind: sim
     name: sim
     trigger: {port: "sim://", rate_hz: 5.0}
+    cameras: {width: 376, height: 240}
+    sim: {supersample: 1}
 """
 
 

@@ -34,11 +34,11 @@ LIVE_S = 30.0  # how long the page may take to show live data on a loaded machin
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
-    """The built-in sim rig at 5 Hz: the page has results to draw, and the
-    CPU is left to the browser and the tests beside it."""
+    """The built-in sim rig at 5 Hz and 376x240: the page has results to draw,
+    and the CPU is left to the browser and the tests beside it."""
     require_browser()
     path = tmp_path_factory.mktemp("dashboard") / "rigs.yaml"
-    path.write_text(sim_at(5.0))
+    path.write_text(sim_at(5.0, small=True))
     svc = Service(free_port(), config=path)
     svc.start()
     try:

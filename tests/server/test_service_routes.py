@@ -27,7 +27,7 @@ from tests.waiting import wait_until
 def fresh(token_file: Path) -> Service:
     """``rigsync serve`` with no token given: it generates one into ``token_file``."""
     env = {auth.TOKEN_ENV: None, auth.TOKEN_FILE_ENV: str(token_file)}
-    return Service(env=env, token=None, rate_hz=5.0)
+    return Service(env=env, token=None, rate_hz=5.0, small=True)
 
 
 @pytest.fixture(scope="module")
