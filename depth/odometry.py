@@ -139,6 +139,16 @@ def _nelder_mead(cost: Any, x0: np.ndarray, steps: list[float], restarts: int = 
     return x
 
 
+def _median(a: np.ndarray) -> float:
+    """``np.median`` of a 1-D array, at a third of its overhead (the least-median
+    cost's every evaluation takes one)."""
+    k = len(a) // 2
+    if len(a) % 2:
+        return float(np.partition(a, k)[k])
+    p = np.partition(a, (k - 1, k))
+    return float(0.5 * (p[k - 1] + p[k]))
+
+
 def _rodrigues(rvec: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0]
 
@@ -290,6 +300,21 @@ class StereoOdometry:
         res[Y[:, 2] <= 1e-6] = 1e3
         return res
 
+    def _squared_errors(
+        self, R: np.ndarray, t: np.ndarray, X: np.ndarray, uv: np.ndarray, ur: np.ndarray
+    ) -> np.ndarray:
+        """(N,) sums of the squared :meth:`_residuals`, without building them:
+        the cost Nelder-Mead evaluates thousands of times a pair."""
+        Y = X @ R.T + t
+        x, y, z = Y[:, 0], Y[:, 1], Y[:, 2]
+        P1, P2 = self.P1, self.P2
+        du = (P1[0, 0] * x + P1[0, 2] * z) / z - uv[:, 0]
+        dv = (P1[1, 1] * y + P1[1, 2] * z) / z - uv[:, 1]
+        dr = (P2[0, 0] * x + P2[0, 2] * z + P2[0, 3]) / z - ur
+        r2 = du * du + dv * dv + dr * dr
+        r2[z <= 1e-6] = 3e6  # three residuals of 1e3
+        return r2
+
     # --- estimators -----------------------------------------------------------------
 
     def _ome(
@@ -308,15 +333,14 @@ class StereoOdometry:
 
         def squared(x: np.ndarray, idx: Any = slice(None)) -> np.ndarray:
             R, t = motion(x)
-            res = self._residuals(R, t, X[idx], uv[idx], ur[idx])
-            return np.sum(res * res, axis=1)
+            return self._squared_errors(R, t, X[idx], uv[idx], ur[idx])
 
         if R_given is None:
             x0 = np.concatenate([_rvec(seed[0]), seed[1]])
             steps = [0.02] * 3 + [0.05] * 3
         else:
             x0, steps = np.asarray(seed[1], float), [0.05] * 3
-        x = _nelder_mead(lambda v: float(np.median(squared(v))), x0, steps)
+        x = _nelder_mead(lambda v: _median(squared(v)), x0, steps)
         r2 = squared(x)
         sigma = 1.4826 * (1.0 + 5.0 / max(len(r2) - len(x), 1)) * np.sqrt(np.median(r2))
         inliers = np.flatnonzero(r2 <= (2.5 * max(sigma, 0.1)) ** 2)
