@@ -15,7 +15,7 @@ import schemathesis
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
-from rigsync.rig.config import ConfigFile, ServiceConfig, default_config
+from rigsync.rig.config import ConfigFile, ServiceConfig, rig_model
 from rigsync.server.app import create_app
 
 from tests.waiting import wait_until
@@ -26,10 +26,16 @@ STREAMS = r"(\.mjpg|/events|/ws)$"  # endless answers: covered by their own test
 
 
 def _app() -> FastAPI:
-    """The sim rig, triggered at 5 Hz (results to answer from, without the rig
-    taking the CPU the run needs), and a token of its own (no token file)."""
-    rig = default_config().rigs[0]
-    slow = rig.model_copy(update={"trigger": rig.trigger.model_copy(update={"rate_hz": 5.0})})
+    """The sim rig, triggered at 5 Hz and at 376x240 (results to answer from,
+    without the rig taking the CPU the run needs), and a token of its own (no
+    token file)."""
+    slow = rig_model("sim")(
+        name="sim",
+        kind="sim",
+        trigger={"port": "sim://", "rate_hz": 5.0},
+        cameras={"width": 376, "height": 240},
+        sim={"supersample": 1},
+    )
     token = ServiceConfig(token="schemathesis-token-0123456789")
     return create_app(ConfigFile(rigs=[slow], service=token))
 
