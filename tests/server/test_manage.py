@@ -495,7 +495,7 @@ rigs:
   - kind: sim
     name: cal
     trigger: {port: "sim://", rate_hz: 5.0}
-    sim: {box: null, board: {hold_s: 0.8, poses: 40}}
+    sim: {box: null, board: {hold_s: 0.5, poses: 40}}
 """
 # each pose is held longer than a view request takes on a loaded machine, so
 # every pose is seen and the views kept depend on the poses, not on the speed
@@ -514,7 +514,7 @@ def test_guided_calibration_keeps_views_and_solves_the_sims_geometry(tmp_path: P
         exact = yaml.safe_load(c.get("/rigs/cal/calibration").text)
         board = {"board": "9x6", "square_m": 0.06}
         seq, views, kept_seqs = -1, 0, []
-        deadline = time.monotonic() + 240  # the 40 poses go round in 32 s
+        deadline = time.monotonic() + 240  # the 40 poses go round in 20 s
         while views < WANTED_VIEWS:
             assert time.monotonic() < deadline, f"only {views} views kept"
             next_seq(c, seq, rig="cal")
