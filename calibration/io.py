@@ -36,6 +36,7 @@ __all__ = [
     "CalibrationFileError",
     "atomic_write_bytes",
     "atomic_write_text",
+    "calibration_text",
     "detect_format",
     "load_any",
     "load_calibration",
@@ -49,6 +50,12 @@ FORMAT_VERSION = 1
 
 
 def save_calibration(path: Path | str, calib: StereoCalibration) -> None:
+    atomic_write_text(path, calibration_text(calib))
+
+
+def calibration_text(calib: StereoCalibration) -> str:
+    """The YAML of rigsync's calibration file (what :func:`save_calibration`
+    writes and :func:`load_calibration` reads): also what a recording attaches."""
     rect = calib.rectify(float(calib.meta.get("alpha", 0.0)))
     doc: dict[str, Any] = {
         FORMAT_KEY: FORMAT_VERSION,
@@ -72,7 +79,7 @@ def save_calibration(path: Path | str, calib: StereoCalibration) -> None:
         "per_view_errors": list(calib.per_view_errors),
         "board": calib.meta.get("board"),
     }
-    atomic_write_text(path, yaml.safe_dump(doc, sort_keys=False, default_flow_style=None))
+    return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
 
 
 def _expected(shape: tuple[int, ...] | None) -> str:

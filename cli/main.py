@@ -14,6 +14,7 @@ from rigsync.rig.config import ConfigError, ConfigFile, RigConfig, load_config
 from . import calibrate as calibrate_cli
 from . import depth as depth_cli
 from . import odometry as odometry_cli
+from . import record as record_cli
 from . import sweep as sweep_cli
 from . import trigger as trigger_cli
 from . import udev as udev_cli
@@ -187,6 +188,7 @@ trigger_cli.register(app)
 udev_cli.register(app)
 sweep_cli.register(app)
 odometry_cli.register(app)
+record_cli.register(app)
 
 if __name__ == "__main__":
     app()

@@ -892,11 +892,13 @@ class ManagedRig:
             observe(self, pair, result)
 
     # -- sinks ------------------------------------------------------------------------
-    def attach(self, name: str, sink: Any) -> SinkRunner:
+    def attach(self, name: str, sink: Any, *, inline: bool = True) -> SinkRunner:
         """Give ``sink`` every result of this rig from now on, over stops and
-        starts, on the publishing thread: for the service's own sinks, whose
-        ``write`` only swaps or queues a reference (the WebSocket hub)."""
-        runner = SinkRunner(self.name, name, name, sink, inline=True)
+        starts: on the publishing thread (``inline``) for the service's own
+        sinks, whose ``write`` only swaps or queues a reference (the WebSocket
+        hub); else behind a queue and a thread of its own, as the config's
+        sinks are (a recorder), closed by the caller."""
+        runner = SinkRunner(self.name, name, name, sink, inline=inline)
         self._attached = [*self._attached, runner]
         return runner
 

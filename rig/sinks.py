@@ -45,6 +45,7 @@ ENTRY_POINT_GROUP = "rigsync.sinks"
 #: sinks that ship with rigsync, ``module:attribute`` of their factory
 BUILTIN: dict[str, str] = {
     "udp": "rigsync.rig.outputs:udp_sink",
+    "mcap": "rigsync.rig.recording:mcap_sink",
 }
 
 #: keys of a ``sinks:`` entry that are rigsync's, not the sink's options
@@ -128,6 +129,8 @@ class SinkRunner:
         self.last_error_at: float | None = None  # wall-clock seconds
         self.closed = False
         self._takes = {m for m in METHODS if callable(getattr(sink, m, None))}
+        if callable(getattr(sink, "attach_books", None)):
+            sink.attach_books(self.books)  # a sink that reports its own drops (mcap)
         self._queue: deque[_Item] = deque()
         self._cond = threading.Condition()
         self._closing = False
@@ -138,6 +141,16 @@ class SinkRunner:
                 target=self._run, name=f"{rig}-sink-{name}", daemon=True
             )
             self._thread.start()
+
+    def books(self) -> dict[str, int]:
+        """The counters: offered, written, dropped, errors."""
+        with self._lock:
+            return {
+                "offered": self.offered,
+                "written": self.written,
+                "dropped": self.dropped,
+                "errors": self.errors,
+            }
 
     @classmethod
     def failed(cls, rig: str, name: str, kind: str, error: str) -> SinkRunner:
