@@ -28,7 +28,7 @@ from pydantic import BaseModel
 from rigsync.calibration.formats import atomic_write_text
 from rigsync.drivers.config import TriggerConfig
 
-from .config import ConfigError, ConfigIssue, _RigBase, load_config, resolve_paths
+from .config import ConfigError, ConfigIssue, SinkConfig, _RigBase, load_config, resolve_paths
 from .config import validate_document as _validate_document
 
 log = logging.getLogger(__name__)
@@ -134,7 +134,13 @@ def named_files(model: BaseModel, loc: tuple[str | int, ...] = ()) -> Iterator[N
     """Every file path in a validated rig: each field typed as a path
     (``calibration``, ``range_curve``, ``cameras.param_file``,
     ``cameras.factory_calibration_dir``, ...), each camera ``device`` (a
-    ``/dev`` node, or a video file to replay) and the trigger's ``port``."""
+    ``/dev`` node, or a video file to replay), the trigger's ``port`` and each
+    sink option that names a file (:func:`sink_file_option`: an mcap sink's
+    ``path``, a plugin's ``log_file``)."""
+    if isinstance(model, SinkConfig):
+        for key, value in (model.model_extra or {}).items():
+            if isinstance(value, str) and sink_file_option(key):
+                yield NamedFile((*loc, key), model, key, value, device=False)
     for name in type(model).model_fields:
         value = getattr(model, name)
         here = (*loc, name)
@@ -150,6 +156,15 @@ def named_files(model: BaseModel, loc: tuple[str | int, ...] = ()) -> Iterator[N
             (name == "device") or (name == "port" and isinstance(model, TriggerConfig))
         ):
             yield NamedFile(here, model, name, value, device=True)
+
+
+def sink_file_option(key: str) -> bool:
+    """Whether a sink option is taken to name a file or folder: ``path``,
+    ``file``, ``dir``, ``folder``, or a name ending in ``_path``, ``_file``,
+    ``_dir`` or ``_folder``. Sinks check their own options; this is what the
+    service holds inside its data folder for a rig given over HTTP."""
+    words = ("path", "file", "dir", "folder")
+    return key in words or key.endswith(tuple(f"_{w}" for w in words))
 
 
 def _dotted(loc: tuple[str | int, ...]) -> str:
@@ -251,7 +266,11 @@ def _set(named: NamedFile, resolved: str, changed: list[tuple[tuple[str | int, .
     new: Any = Path(resolved) if isinstance(getattr(named.owner, named.attr), Path) else resolved
     if named.device and named.attr == "port" and "://" in named.value:
         new = f"{named.value.partition('://')[0]}://{resolved}"
-    object.__setattr__(named.owner, named.attr, new)
+    extra = getattr(named.owner, "__pydantic_extra__", None)
+    if extra is not None and named.attr in extra:  # a sink's option
+        extra[named.attr] = new
+    else:
+        object.__setattr__(named.owner, named.attr, new)
     changed.append((named.loc, str(new)))
 
 
@@ -286,7 +305,10 @@ def _with_paths(
     for loc, value in changed:
         target: Any = out
         for part in loc[:-1]:
-            target = target.get(part) if isinstance(target, dict) else None
+            if isinstance(target, list) and isinstance(part, int) and part < len(target):
+                target = target[part]  # an item of a list (a sink)
+            else:
+                target = target.get(part) if isinstance(target, dict) else None
             if target is None:
                 break
         if not isinstance(target, dict) or loc[-1] not in target:

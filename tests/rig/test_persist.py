@@ -101,6 +101,24 @@ def test_validate_rig_names_fields_inside_the_rig(tmp_path: Path) -> None:
     assert problems == [] and rig is not None and rig.name == "a"
 
 
+def test_a_sinks_file_named_over_http_is_taken_inside_the_data_folder(tmp_path: Path) -> None:
+    root = tmp_path / "data"
+    root.mkdir()
+    body = {
+        "kind": "sim",
+        "name": "a",
+        "sinks": [{"kind": "mcap", "path": "flights/{rig}-{index}.mcap", "split_mb": 64}],
+    }
+    rig, problems, stored = validate_posted_rig(body, root, tmp_path)
+    assert problems == [] and rig is not None
+    (sink,) = rig.sinks
+    assert sink.options() == {
+        "path": str(root.resolve() / "flights" / "{rig}-{index}.mcap"),
+        "split_mb": 64,
+    }
+    assert stored["sinks"][0]["path"] == "data/flights/{rig}-{index}.mcap"
+
+
 def test_devices_and_replays_named_over_http_stay_in_the_data_folder(tmp_path: Path) -> None:
     """Camera devices may be /dev nodes; a replayed video, a serial port's
     path and a parameter folder are files, held inside the data folder."""

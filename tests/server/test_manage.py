@@ -449,10 +449,14 @@ def test_files_outside_the_data_folder_are_refused(
         ("calibration", "../../no-such-file.yaml"),  # same answer whether it exists or not
         ("range_curve", "../../outside.yaml"),
         ("trigger.port", "/etc/hostname"),  # a port is a device under /dev
+        ("sinks[0].path", "../../flight.mcap"),  # a recorder's file, a sink option
+        ("sinks[0].path", "/etc/cron.d/x.mcap"),
     ]:
         body: dict = {"kind": "sim", "name": "boxed"}
         if field == "trigger.port":
             body["trigger"] = {"port": value}
+        elif field.startswith("sinks"):
+            body["sinks"] = [{"kind": "mcap", "path": value}]
         else:
             body[field] = value
         resp = client.post("/rigs", json=body)
