@@ -162,6 +162,9 @@ class ManagedRig:
         self._make_pipeline: Callable[[], Pipeline | PanoramicPipeline] = self._new_pipeline
         # views kept for guided calibration (POST /rigs/{rig}/calibration/views)
         self.calibration_views: list[Any] = []
+        #: the recording asked for over HTTP (an McapSink) and its runner, or None
+        self.recording: Any = None
+        self._recording_runner: SinkRunner | None = None
         # called with (rig, pair, result) on the publishing thread for every
         # published pair (the metrics' histograms); must be quick
         self.on_publish: list[Callable[[ManagedRig, StereoPair, Result], None]] = []
@@ -977,8 +980,57 @@ class ManagedRig:
     def close(self) -> None:
         """Stop the rig and close the service's sinks too: the rig is done."""
         self.stop()
+        self.end_recording()
         for runner in self._attached:
             runner.close()
+
+    # -- recording ----------------------------------------------------------------------
+    def start_recording(self, sink: Any) -> None:
+        """Give ``sink`` (a recorder) every result from now on, behind a queue
+        of its own, with the settings in force first; it outlives stops and
+        starts of the rig until :meth:`end_recording` (or its own length).
+        ``RuntimeError`` while another recording is under way."""
+        with self._manage_lock:
+            if self.recording is not None and not self.recording.done.is_set():
+                raise RuntimeError(f"rig {self.name!r} is recording to {self.recording.template}")
+            self._detach_recording()
+            runner = SinkRunner(self.name, "recording", "mcap", sink)
+            self.recording, self._recording_runner = sink, runner
+            self._attached = [*self._attached, runner]
+            if self._started:
+                try:
+                    runner.offer("write_settings", self.settings())
+                except DeviceError as exc:
+                    log.warning("rig %s: settings not read for the recording: %s", self.name, exc)
+                with self._threads_lock:
+                    health = "sink-health" in self._threads
+                if not health:
+                    self._spawn("sink-health", self._health_step, lambda: 1.0, lowest=False)
+
+    def end_recording(self) -> dict[str, Any] | None:
+        """Stop the recording (what is queued is written, the file closed
+        whole); its books, or None when there was none."""
+        with self._manage_lock:
+            sink = self.recording
+            self._detach_recording()
+        return sink.books() if sink is not None else None
+
+    def recording_status(self) -> dict[str, Any] | None:
+        sink, runner = self.recording, self._recording_runner
+        if sink is None:
+            return None
+        books = sink.books()
+        if runner is not None:
+            books["dropped"] = runner.dropped
+        return books
+
+    def _detach_recording(self) -> None:
+        runner = self._recording_runner
+        if runner is None:
+            return
+        self._attached = [r for r in self._attached if r is not runner]
+        self._recording_runner = None
+        runner.close()
 
     # -- readers ------------------------------------------------------------------------
     @property

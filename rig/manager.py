@@ -42,9 +42,11 @@ class RigManager:
             rig.start()
 
     def stop(self) -> None:
+        """Stop every rig; recordings under way end, their files closed whole."""
         self._started = False
         for rig in self.rigs.values():
             rig.stop()
+            rig.end_recording()
 
     def get(self, name: str) -> ManagedRig | None:
         return self.rigs.get(name)

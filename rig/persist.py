@@ -235,6 +235,24 @@ def confine_files(
     return problems, changed
 
 
+def confine_path(text: str, root: Path, field: str) -> tuple[Path | None, Problem | None]:
+    """One file named over HTTP, held inside ``root`` as :func:`confine_files`
+    holds a rig's: the resolved path, or the problem."""
+    if "\x00" in text or not text:
+        return None, Problem(field, f"must be a path without NUL bytes, got {text!r}")
+    real_root = root.resolve()
+    given = Path(text)
+    resolved = (given if given.is_absolute() else real_root / given).resolve()
+    if not resolved.is_relative_to(real_root) or resolved == real_root:
+        return None, Problem(
+            field,
+            "must name a file inside the service's data folder (service.data_dir, else "
+            "the config file's folder; a relative path, without '..' or a symlink leading "
+            f"out of it), got {text!r}",
+        )
+    return resolved, None
+
+
 #: folders under /dev where anyone may create ordinary files and links
 _WRITABLE_DEV = (DEVICE_ROOT / "shm", DEVICE_ROOT / "mqueue")
 

@@ -98,6 +98,7 @@ def create_app(config: ConfigFile | None = None, config_path: Path | None = None
         routes.data,
         routes.metrics,
         routes.manage,
+        routes.recording,
         routes.streams,
     ):
         app.include_router(router)

@@ -348,3 +348,86 @@ def test_a_full_disk_stops_the_recording_with_its_error_and_the_rig_runs_on(
     # it filled on), and the file closed whole
     lefts = [c.topic for _, c, _, _ in decoded(tmp_path / "full.mcap")].count("/sim/left/image_raw")
     assert sink.pairs >= 2 and lefts in (sink.pairs, sink.pairs + 1)
+
+
+# -- over HTTP --------------------------------------------------------------------------
+
+
+@pytest.fixture
+def served(tmp_path: Path) -> Any:
+    """The service on the small sim rig, its config (and so its data folder) in
+    ``tmp_path/etc``; a client with the token."""
+    from fastapi.testclient import TestClient
+    from rigsync.server.app import create_app
+
+    folder = tmp_path / "etc"
+    folder.mkdir()
+    (folder / "rigs.yaml").write_text(SMALL)
+    app = create_app(load_config(folder / "rigs.yaml"), folder / "rigs.yaml")
+    with TestClient(app) as client:
+        client.headers["Authorization"] = f"Bearer {app.state.token}"
+        wait_until(lambda: client.get("/rigs/sim/scans/latest").status_code == 200, 60, "a scan")
+        yield client, folder
+
+
+def test_a_recording_over_http_starts_counts_and_stops(served: Any, tmp_path: Path) -> None:
+    client, folder = served
+    resp = client.post("/rigs/sim/recording", json={"path": "flights/a.mcap", "pairs": 4})
+    assert resp.status_code == 201, resp.text
+    assert resp.json()["path"] == str((folder / "flights" / "a.mcap").resolve())
+    busy = client.post("/rigs/sim/recording", json={"path": "flights/b.mcap"})
+    assert busy.status_code == 409 and "recording already" in busy.text
+    done = wait_until(
+        lambda: (s := client.get("/rigs/sim/recording").json())["state"] == "stopped" and s,
+        60,
+        "four pairs recorded",
+    )
+    assert done["pairs"] == 4 and done["dropped"] == 0 and done["error"] is None
+    path = folder / "flights" / "a.mcap"
+    assert done["bytes"] == path.stat().st_size
+    lefts = [c.topic for _, c, _, _ in decoded(path)].count("/sim/left/image_raw")
+    assert lefts == 4
+    # an existing file is kept; a second recording until DELETE
+    again = client.post("/rigs/sim/recording", json={"path": "flights/a.mcap"})
+    assert again.status_code == 409 and "overwrite: true" in again.text
+    resp = client.post(
+        "/rigs/sim/recording", json={"path": "flights/b.mcap", "topics": ["scan/horizontal"]}
+    )
+    assert resp.status_code == 201, resp.text
+    wait_until(lambda: client.get("/rigs/sim/recording").json()["pairs"] >= 2, 60, "two pairs")
+    ended = client.delete("/rigs/sim/recording").json()
+    assert ended["state"] == "stopped" and ended["topics"] == ["scan/horizontal"]
+    topics = {c.topic for _, c, _, _ in decoded(folder / "flights" / "b.mcap")}
+    assert "/sim/scan/horizontal" in topics and "/sim/depth/image_rect" not in topics
+    assert client.get("/rigs/sim").json()["state"] == "running"  # the rig never stopped
+
+
+@pytest.mark.parametrize(
+    ("body", "field", "words"),
+    [
+        ({"path": "../outside.mcap"}, "path", "data folder"),
+        ({"path": "/etc/x.mcap"}, "path", "data folder"),
+        ({"path": "flight.bag"}, "path", "must end in .mcap"),
+        ({"path": "a.mcap", "seconds": -1}, "seconds", "greater than 0"),
+        ({"path": "a.mcap", "topics": ["scan/sideways"]}, "topics", "scan/horizontal"),
+        ({"path": "a.mcap", "compression": "gzip"}, "compression", "zstd"),
+    ],
+)
+def test_a_bad_recording_request_is_refused_naming_the_field(
+    served: Any, body: dict[str, Any], field: str, words: str
+) -> None:
+    client, folder = served
+    resp = client.post("/rigs/sim/recording", json=body)
+    assert resp.status_code == 422, resp.text
+    (problem,) = resp.json()["detail"]
+    assert problem["field"].startswith(field) and words in problem["message"], problem
+    assert client.get("/rigs/sim/recording").status_code == 404  # nothing started
+    assert not list(folder.rglob("*.mcap"))
+
+
+def test_a_recording_needs_the_token(served: Any) -> None:
+    client, _ = served
+    resp = client.post(
+        "/rigs/sim/recording", json={"path": "a.mcap"}, headers={"Authorization": ""}
+    )
+    assert resp.status_code == 401

@@ -8,7 +8,9 @@ are seeded (``derandomize``) and bounded in examples per operation."""
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 import schemathesis
@@ -25,6 +27,9 @@ WAIT_CAP_S = 0.3  # ?wait=true answers 504 after timeout_s; keep each case short
 STREAMS = r"(\.mjpg|/events|/ws)$"  # endless answers: covered by their own tests
 
 
+DATA = tempfile.TemporaryDirectory(prefix="rigsync-schemathesis-")
+
+
 def _app() -> FastAPI:
     """The sim rig, triggered at 5 Hz and at 376x240 (results to answer from,
     without the rig taking the CPU the run needs), and a token of its own (no
@@ -36,7 +41,8 @@ def _app() -> FastAPI:
         cameras={"width": 376, "height": 240},
         sim={"supersample": 1},
     )
-    token = ServiceConfig(token="schemathesis-token-0123456789")
+    # files it is asked to write (a recording) go to a folder of its own
+    token = ServiceConfig(token="schemathesis-token-0123456789", data_dir=Path(DATA.name))
     return create_app(ConfigFile(rigs=[slow], service=token))
 
 
@@ -58,6 +64,7 @@ def running_rig() -> Iterator[None]:
             lambda: client.get("/rigs/sim/scans/latest").status_code == 200, 60, "a first scan"
         )
         yield
+    DATA.cleanup()
 
 
 def _documented(case: schemathesis.Case, status: int) -> bool:
