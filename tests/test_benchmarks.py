@@ -145,3 +145,17 @@ def test_odometry_benchmark_reports_each_estimator() -> None:
     )
     assert all(positive(e["ms_per_pair"]) for e in estimators.values())
     assert report["sequence"]["pairs"] == 50
+
+
+def test_recording_benchmark_reports_both_runs() -> None:
+    report = run("recording.py", "--seconds", "1")
+    plain, recorded = report["without_recording"], report["with_recording"]
+    for entry in (plain, recorded):
+        assert positive(entry["pairs_per_s"]) and positive(entry["cpu_ms_per_pair"])
+    assert recorded["pairs_recorded"] > 0 and recorded["dropped"] >= 0
+    # every pair the recorder wrote is in the file, as Foxglove's reader finds it
+    assert recorded["read_back_pairs"] == recorded["pairs_in_file"] >= recorded["pairs_recorded"]
+    assert positive(recorded["mb_per_s"]) and positive(report["cpu_per_pair_ratio"])
+    assert report["cpu_per_pair_ratio"] == pytest.approx(
+        recorded["cpu_ms_per_pair"] / plain["cpu_ms_per_pair"], rel=0.01
+    )
