@@ -114,13 +114,17 @@ class McapFile:
             self._sequence[topic] = 0
         return cid
 
-    def write(self, message: Message, log_time_ns: int | None = None) -> None:
+    def write(self, message: Message, sequence: int | None = None) -> None:
+        """``sequence``: the MCAP message's sequence number; a pair's messages
+        carry the pair's trigger number (ROS 2 headers have none), so a
+        recording keeps it and gaps show the pairs not recorded. Other topics
+        count their own messages."""
         cid = self._channel(message.topic, message.msgtype)
-        seq = self._sequence[message.topic]
+        seq = self._sequence[message.topic] if sequence is None else int(sequence)
         self._sequence[message.topic] = seq + 1
         self._writer.add_message(
             channel_id=cid,
-            log_time=int(log_time_ns if log_time_ns is not None else message.stamp_ns),
+            log_time=int(message.stamp_ns),
             publish_time=int(message.stamp_ns),
             data=serialize(message.msg, message.msgtype),
             sequence=seq,
@@ -238,7 +242,7 @@ class McapSink:
                 self._calibration = result.calibration
                 self._write_calibration(f, result)
             for message in self.mapping.result_messages(result):
-                f.write(message)
+                f.write(message, sequence=result.seq)
             self.pairs += 1
             self.last_stamp_ns = stamp
             f.flush()

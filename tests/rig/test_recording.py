@@ -107,8 +107,11 @@ def test_record_writes_ros2_messages_that_foxglove_and_rosbags_read(tmp_path: Pa
     calib = load_calibration(calib_file)
 
     by_topic: dict[str, list[tuple[Any, Any]]] = defaultdict(list)
+    sequences: list[int] = []
     for schema, channel, message, msg in decoded(out):
         by_topic[channel.topic].append((schema, msg))
+        if channel.topic == "/sim/left/image_raw":
+            sequences.append(message.sequence)
         # rosbags' own decoder reads the same bytes
         again = typestore().deserialize_cdr(message.data, schema.name)
         assert again.__msgtype__ == schema.name
@@ -133,6 +136,7 @@ def test_record_writes_ros2_messages_that_foxglove_and_rosbags_read(tmp_path: Pa
         seqs.append(seq)
         assert left.header.frame_id == "sim_left_optical_frame"
     assert seqs == sorted(set(seqs))
+    assert sequences == seqs  # each pair's messages carry its trigger number
     stamps = {stamp_ns(m) for m in lefts}
     for topic in PAIR_TOPICS:  # every topic of a pair carries the pair's stamp
         assert {stamp_ns(m) for _, m in by_topic[topic]} == stamps, topic
@@ -322,11 +326,11 @@ def test_a_full_disk_stops_the_recording_with_its_error_and_the_rig_runs_on(
     writes = {"n": 0}
     real = recording.McapFile.write
 
-    def filling(self: recording.McapFile, message: Any, log_time_ns: int | None = None) -> None:
+    def filling(self: recording.McapFile, message: Any, sequence: int | None = None) -> None:
         writes["n"] += 1
         if writes["n"] > 30:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        real(self, message, log_time_ns)
+        real(self, message, sequence)
 
     monkeypatch.setattr(recording.McapFile, "write", filling)
     rig = run_rig(SMALL, tmp_path)
