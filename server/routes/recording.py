@@ -142,4 +142,3 @@ def stop_recording(_: RequireToken, rig: RigDep) -> dict[str, Any]:
     if books is None:
         raise refuse(404, [Problem("rig", f"rig {rig.name!r} has not been recorded")])
     return _state(rig, rig.recording_status() or books)
-
