@@ -91,7 +91,7 @@ class McapFile:
         self.closed = False
 
     @property
-    def bytes(self) -> int:
+    def size(self) -> int:
         """Bytes on disk so far (the open chunk is not yet among them)."""
         try:
             return int(self._file.tell())
@@ -246,7 +246,7 @@ class McapSink:
             self.pairs += 1
             self.last_stamp_ns = stamp
             f.flush()
-            if self.split_bytes is not None and f.bytes >= self.split_bytes:
+            if self.split_bytes is not None and f.size >= self.split_bytes:
                 self._close_file()
         if self.max_pairs is not None and self.pairs >= self.max_pairs:
             self._stop()
@@ -291,7 +291,7 @@ class McapSink:
     def books(self) -> dict[str, Any]:
         """What the recording has done: pairs, bytes, files, drops."""
         runner = dict(self._books()) if self._books is not None else {}
-        open_bytes = self._file.bytes if self._file is not None else 0
+        open_bytes = self._file.size if self._file is not None else 0
         return {
             "state": self.state,
             "pairs": self.pairs,
@@ -391,17 +391,15 @@ class _Guard:
     def __enter__(self) -> None:
         self.sink._lock.acquire()
 
-    def __exit__(self, kind: Any, exc: BaseException | None, tb: Any) -> bool:
+    def __exit__(self, kind: Any, exc: BaseException | None, tb: Any) -> None:
         try:
             if isinstance(exc, RecordingError):
                 self.sink.error = str(exc)
                 self.sink.state = "failed"
                 self.sink.done.set()
-                return False
-            if isinstance(exc, OSError):
+            elif isinstance(exc, OSError):
                 self.sink._fail(exc)
                 raise RecordingError(f"recording stopped: {self.sink.error}") from exc
-            return False
         finally:
             self.sink._lock.release()
 
