@@ -44,10 +44,13 @@ def _load_or_exit(path: Path) -> ConfigFile:
 
 def _describe(rig: RigConfig) -> str:
     cams, m, trig = rig.cameras, rig.matcher, rig.trigger
-    calib = rig.calibration or ("exact (sim)" if rig.kind == "sim" else "none")
+    calib = rig.calibration or {"sim": "exact (sim)", "replay": "the recording's"}.get(
+        rig.kind, "none"
+    )
+    fps = getattr(cams, "fps", None)  # a replay's rate is the recording's
     parts = [
         f"{rig.name}: {rig.kind}",
-        f"{cams.width}x{cams.height}@{cams.fps:g}",
+        f"{cams.width}x{cams.height}" + (f"@{fps:g}" if fps is not None else ""),
         f"trigger {trig.port} {trig.rate_hz:g} Hz" if trig else "no trigger",
         f"{m.algorithm} disparities {m.min_disparity}..{m.max_disparity} block {m.block_size}",
         f"roi {list(rig.roi) if rig.roi else 'full'}",

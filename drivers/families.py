@@ -63,6 +63,7 @@ BUILTIN: dict[str, str] = {
     "uvc": "rigsync.drivers.uvc:FAMILY",
     "zed": "rigsync.drivers.zed:FAMILY",
     "panoramic": "rigsync.drivers.panoramic:FAMILY",
+    "replay": "rigsync.drivers.replay:FAMILY",
 }
 
 
@@ -170,6 +171,9 @@ class RigParts:
     pairing_params: dict[str, Any] = field(default_factory=dict)
     processing: Literal["stereo", "panoramic"] = "stereo"
     clock: Clock = REAL  # the devices' time (a sim world's); the runtime runs on it too
+    #: the frames carry the wall-clock stamp they were recorded with in
+    #: ``device_ts_ns`` (a replay): results take it instead of the host's
+    recorded_stamps: bool = False
     _released: bool = field(default=False, init=False, repr=False)
 
     def __post_init__(self) -> None:

@@ -162,6 +162,8 @@ class ManagedRig:
         self._make_pipeline: Callable[[], Pipeline | PanoramicPipeline] = self._new_pipeline
         # views kept for guided calibration (POST /rigs/{rig}/calibration/views)
         self.calibration_views: list[Any] = []
+        self._recorded_stamps = False
+        self._paced: list[Callable[[StereoPair], None]] = []
         #: the recording asked for over HTTP (an McapSink) and its runner, or None
         self.recording: Any = None
         self._recording_runner: SinkRunner | None = None
@@ -227,6 +229,13 @@ class ManagedRig:
             log.error("rig %s: cannot start: %s", self.name, exc)
             return
         self._parts = parts
+        self._recorded_stamps = parts.recorded_stamps
+        # a source that paces itself by what the rig publishes (a replay at rate 0)
+        self._paced = [
+            hook
+            for source in parts.sources.values()
+            if callable(hook := getattr(source, "on_published", None))
+        ]
         self._panoramic = panoramic
         self._curve = curve
         self._adaptive = None
@@ -866,9 +875,10 @@ class ManagedRig:
             local.gen = self._calibration_gen
             pipeline = local.pipeline = self._make_pipeline()
             self._closers.append(pipeline.close)
-        return pipeline.process(
-            pair.left.image, pair.right.image, pair.stamp_ns + self._wall_offset_ns
-        )
+        stamp = pair.stamp_ns + self._wall_offset_ns
+        if self._recorded_stamps and pair.left.device_ts_ns is not None:
+            stamp = pair.left.device_ts_ns  # a replay: the stamp it was recorded with
+        return pipeline.process(pair.left.image, pair.right.image, stamp)
 
     def _publish(self, pair: StereoPair, result: Result) -> None:
         """Runs in trigger order: the result goes to every sink (the newest-result
@@ -893,6 +903,8 @@ class ManagedRig:
             odometry.offer(latest)  # a reference into a one-slot mailbox: never waits
         for observe in self.on_publish:
             observe(self, pair, result)
+        for paced in self._paced:
+            paced(pair)
 
     # -- sinks ------------------------------------------------------------------------
     def attach(self, name: str, sink: Any, *, inline: bool = True) -> SinkRunner:

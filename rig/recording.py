@@ -218,7 +218,7 @@ class McapSink:
         self._settings: dict[str, Any] | None = None
         self._calibration: Any = None
         self._books: Callable[[], Mapping[str, Any]] | None = None
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # books() is read under it, also from write_health
         self._index = 0
 
     # -- the sink contract -------------------------------------------------------------
@@ -291,6 +291,10 @@ class McapSink:
     def books(self) -> dict[str, Any]:
         """What the recording has done: pairs, bytes, files, drops."""
         runner = dict(self._books()) if self._books is not None else {}
+        with self._lock:  # not between a file's closing and its size being counted
+            return self._books_locked(runner)
+
+    def _books_locked(self, runner: Mapping[str, Any]) -> dict[str, Any]:
         open_bytes = self._file.size if self._file is not None else 0
         return {
             "state": self.state,

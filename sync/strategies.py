@@ -175,7 +175,8 @@ class SideBySideSplitter(PairMatcher):
     Push frames as side ``"both"``. ``swap``: the right view comes first in
     the frame. A frame whose stamp does not follow the previous one is stale
     (counted on both sides, as both views are lost with it). ``seq`` of a
-    pair is a running count.
+    pair is the frame's ``trigger_seq`` where the device knows it (a
+    replay), else a running count.
     """
 
     kind = "side_by_side"
@@ -213,7 +214,7 @@ class SideBySideSplitter(PairMatcher):
                 return []
             self._last_ts = frame.host_ts_ns
             pair = StereoPair(
-                stats.pairs,
+                stats.pairs if frame.trigger_seq is None else frame.trigger_seq,
                 self._view(frame, first, "left"),
                 self._view(frame, second, "right"),
                 None,

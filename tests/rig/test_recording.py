@@ -376,33 +376,35 @@ def served(tmp_path: Path) -> Any:
 
 def test_a_recording_over_http_starts_counts_and_stops(served: Any, tmp_path: Path) -> None:
     client, folder = served
-    resp = client.post("/rigs/sim/recording", json={"path": "flights/a.mcap", "pairs": 4})
+    # until DELETE; one recording of a rig at a time
+    resp = client.post(
+        "/rigs/sim/recording", json={"path": "flights/a.mcap", "topics": ["scan/horizontal"]}
+    )
     assert resp.status_code == 201, resp.text
     assert resp.json()["path"] == str((folder / "flights" / "a.mcap").resolve())
     busy = client.post("/rigs/sim/recording", json={"path": "flights/b.mcap"})
     assert busy.status_code == 409 and "recording already" in busy.text
+    wait_until(lambda: client.get("/rigs/sim/recording").json()["pairs"] >= 2, 60, "two pairs")
+    ended = client.delete("/rigs/sim/recording").json()
+    assert ended["state"] == "stopped" and ended["topics"] == ["scan/horizontal"]
+    topics = {c.topic for _, c, _, _ in decoded(folder / "flights" / "a.mcap")}
+    assert "/sim/scan/horizontal" in topics and "/sim/depth/image_rect" not in topics
+    assert not (folder / "flights" / "b.mcap").exists()
+    # for a number of pairs: it stops by itself
+    resp = client.post("/rigs/sim/recording", json={"path": "flights/c.mcap", "pairs": 4})
+    assert resp.status_code == 201, resp.text
     done = wait_until(
         lambda: (s := client.get("/rigs/sim/recording").json())["state"] == "stopped" and s,
         60,
         "four pairs recorded",
     )
     assert done["pairs"] == 4 and done["dropped"] == 0 and done["error"] is None
-    path = folder / "flights" / "a.mcap"
+    path = folder / "flights" / "c.mcap"
     assert done["bytes"] == path.stat().st_size
-    lefts = [c.topic for _, c, _, _ in decoded(path)].count("/sim/left/image_raw")
-    assert lefts == 4
-    # an existing file is kept; a second recording until DELETE
+    assert [c.topic for _, c, _, _ in decoded(path)].count("/sim/left/image_raw") == 4
+    # an existing file is kept unless asked
     again = client.post("/rigs/sim/recording", json={"path": "flights/a.mcap"})
     assert again.status_code == 409 and "overwrite: true" in again.text
-    resp = client.post(
-        "/rigs/sim/recording", json={"path": "flights/b.mcap", "topics": ["scan/horizontal"]}
-    )
-    assert resp.status_code == 201, resp.text
-    wait_until(lambda: client.get("/rigs/sim/recording").json()["pairs"] >= 2, 60, "two pairs")
-    ended = client.delete("/rigs/sim/recording").json()
-    assert ended["state"] == "stopped" and ended["topics"] == ["scan/horizontal"]
-    topics = {c.topic for _, c, _, _ in decoded(folder / "flights" / "b.mcap")}
-    assert "/sim/scan/horizontal" in topics and "/sim/depth/image_rect" not in topics
     assert client.get("/rigs/sim").json()["state"] == "running"  # the rig never stopped
 
 
@@ -435,3 +437,90 @@ def test_a_recording_needs_the_token(served: Any) -> None:
         "/rigs/sim/recording", json={"path": "a.mcap"}, headers={"Authorization": ""}
     )
     assert resp.status_code == 401
+
+
+# -- replay -----------------------------------------------------------------------------
+
+
+class Keep:
+    """An inline sink keeping each result's seq, stamp and depth (mm, as the
+    recording's float metres rounded)."""
+
+    def __init__(self) -> None:
+        self.got: list[tuple[int, int, np.ndarray]] = []
+
+    def write(self, result: Any) -> None:
+        self.got.append((result.seq, result.stamp_ns, result.depth.copy()))
+
+    def close(self) -> None:
+        pass
+
+
+def replay_rig(tmp_path: Path, text: str) -> tuple[ManagedRig, Keep]:
+    cfg = tmp_path / "replay.yaml"
+    cfg.write_text(text)
+    rig = ManagedRig(load_config(cfg).rigs[0], 0)
+    keep = Keep()
+    rig.attach("keep", keep)
+    rig.start()
+    return rig, keep
+
+
+def test_a_replay_serves_the_recorded_pairs_with_their_numbers_stamps_and_depth(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "flight.mcap"
+    proc = record(tmp_path, "--pairs", "8", "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    recorded: dict[int, tuple[int, np.ndarray]] = {}
+    for _, channel, message, msg in decoded(out):
+        if channel.topic == "/sim/depth/image_rect":
+            recorded[stamp_ns(msg)] = (message.sequence, image_array(msg))
+    rig, keep = replay_rig(
+        tmp_path, f"rigs:\n  - {{kind: replay, name: again, file: {out}, rate: 0}}\n"
+    )
+    try:
+        wait_until(lambda: "end of the recording" in (rig.reason or ""), 120, "the replay's end")
+        assert rig.state == "degraded"  # ended, and saying so
+    finally:
+        rig.stop()
+    # every recorded pair, none dropped (rate 0 waits for the rig), in order
+    assert [stamp for _, stamp, _ in keep.got] == sorted(recorded)
+    for seq, stamp, depth in keep.got:
+        recorded_seq, recorded_depth = recorded[stamp]
+        assert seq == recorded_seq
+        np.testing.assert_array_equal(np.isnan(depth), np.isnan(recorded_depth))
+        finite = np.isfinite(depth)
+        assert finite.sum() > 1000
+        assert np.abs(depth[finite] - recorded_depth[finite]).max() < 0.001  # to the mm
+
+
+def test_a_replay_keeps_the_recorded_timing_and_loops_with_numbers_running_on(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "flight.mcap"
+    assert record(tmp_path, "--pairs", "4", "-o", str(out)).returncode == 0
+    rig, keep = replay_rig(
+        tmp_path, f"rigs:\n  - {{kind: replay, name: again, file: {out}, rate: 1.0, loop: true}}\n"
+    )
+    try:
+        wait_until(lambda: len(keep.got) >= 10, 120, "ten pairs, over two loops")
+    finally:
+        rig.stop()
+    seqs = [seq for seq, _, _ in keep.got]
+    stamps = [stamp for _, stamp, _ in keep.got]
+    assert seqs == sorted(set(seqs)) and stamps == sorted(set(stamps))  # rising over loops
+    gaps = np.diff(stamps)
+    # the sim rig's 10 Hz: the recorded spacing, also across the loop's seam
+    assert np.allclose(gaps, 100_000_000, rtol=0.02), gaps
+
+
+def test_a_replay_of_no_recording_is_refused_naming_the_file(tmp_path: Path) -> None:
+    from rigsync.rig.config import ConfigError
+
+    cfg = tmp_path / "replay.yaml"
+    cfg.write_text(f"rigs:\n  - {{kind: replay, name: r, file: {tmp_path / 'none.mcap'}}}\n")
+    with pytest.raises(ConfigError) as err:
+        load_config(cfg)
+    text = "\n".join(issue.format(cfg) for issue in err.value.issues)
+    assert f"no recording at {str(tmp_path / 'none.mcap')!r}" in text
