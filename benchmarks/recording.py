@@ -7,7 +7,9 @@ Reported: pairs processed per second in each run, the process's CPU seconds
 per processed pair and their ratio (the recording's cost), pairs the
 recorder dropped (it sits behind a bounded queue and never holds the rig
 up), MB written and MB/s, and the file's pairs read back with Foxglove's
-reader. Prints one JSON object.
+reader. Then the recording is replayed (``kind: replay``, rate 0: as fast
+as the pipeline goes) and its pairs/s set against the live rig's. Prints
+one JSON object.
 """
 
 from __future__ import annotations
@@ -71,6 +73,26 @@ def run(seconds: float, record_to: Path | None, compression: str) -> dict[str, A
     return out
 
 
+def replay(path: Path) -> dict[str, Any]:
+    """The recording through the pipeline again, as fast as it goes."""
+    rig = ManagedRig(rig_model("replay")(name="again", kind="replay", file=str(path), rate=0), 0)
+    published: list[float] = []
+    rig.on_publish.append(lambda *_: published.append(time.monotonic()))
+    c0, t0 = cpu_s(), time.monotonic()
+    rig.start()
+    deadline = t0 + 600
+    while "end of the recording" not in (rig.reason or "") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    c1 = cpu_s()
+    rig.stop()
+    span = published[-1] - published[0] if len(published) > 1 else 0.0
+    return {
+        "pairs": len(published),
+        "pairs_per_s": round((len(published) - 1) / span, 2) if span > 0 else 0.0,
+        "cpu_ms_per_pair": round(1000 * (c1 - c0) / max(len(published), 1), 1),
+    }
+
+
 def read_back(path: Path) -> int:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -88,6 +110,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="rigsync-bench-rec-") as folder:
         plain = run(args.seconds, None, args.compression)
         recorded = run(args.seconds, Path(folder) / "uav.mcap", args.compression)
+        replayed = replay(Path(folder) / "uav.mcap")
     report = {
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
         "rig": "sim (UAV: 2 x 752x480 mono, 20 Hz, depth, disparity, scans)",
@@ -98,6 +121,8 @@ def main() -> None:
             recorded["cpu_ms_per_pair"] / max(plain["cpu_ms_per_pair"], 1e-9), 3
         ),
         "rate_ratio": round(recorded["pairs_per_s"] / max(plain["pairs_per_s"], 1e-9), 3),
+        "replay_rate_0": replayed,
+        "replay_to_live_ratio": round(replayed["pairs_per_s"] / max(plain["pairs_per_s"], 1e-9), 3),
     }
     print(json.dumps(report))
 

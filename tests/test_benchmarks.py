@@ -159,3 +159,6 @@ def test_recording_benchmark_reports_both_runs() -> None:
     assert report["cpu_per_pair_ratio"] == pytest.approx(
         recorded["cpu_ms_per_pair"] / plain["cpu_ms_per_pair"], rel=0.01
     )
+    # the replay goes through every recorded pair
+    assert report["replay_rate_0"]["pairs"] == recorded["pairs_in_file"]
+    assert positive(report["replay_rate_0"]["pairs_per_s"])
