@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from .base import CameraBase, CameraInfo, DeviceConfigError, DeviceDisconnected, Frame
 from .config import RigFields, Views
@@ -57,8 +57,12 @@ class Recording:
     calibration_yaml: bytes | None
 
 
-def expand(file: str | list[str], base: Path | None = None) -> list[Path]:
-    """The files ``file`` names (globs expanded, relative to ``base``)."""
+def expand(
+    file: str | list[str], base: Path | None = None, confine_to: Path | None = None
+) -> list[Path]:
+    """The files ``file`` names (globs expanded, relative to ``base``); with
+    ``confine_to``, each must lie inside that folder once resolved (a glob
+    that matches a symlink leading out of it is refused)."""
     names = [file] if isinstance(file, str) else list(file)
     out: list[Path] = []
     for name in names:
@@ -71,6 +75,10 @@ def expand(file: str | list[str], base: Path | None = None) -> list[Path]:
         else:
             out.append(Path(pattern))
     for path in out:
+        if confine_to is not None and not path.resolve().is_relative_to(confine_to.resolve()):
+            raise ValueError(
+                f"file: {str(path)!r} leads out of the service's data folder (a symlink)"
+            )
         if not path.is_file():
             raise ValueError(f"file: no recording at {str(path)!r}")
     return out
@@ -106,8 +114,9 @@ def inspect(files: list[Path]) -> Recording:
                     for attachment in reader.iter_attachments():
                         if attachment.name == "calibration.yaml":
                             calibration = bytes(attachment.data)
-        except Exception as exc:  # mcap raises its own kinds on a file that is not MCAP
-            raise ValueError(f"file: {path} is not a readable MCAP recording ({exc})") from None
+        except Exception:  # mcap raises its own kinds on a file that is not MCAP
+            # (its message may quote the file's first bytes: not repeated here)
+            raise ValueError(f"file: {path} is not a readable MCAP recording") from None
         if start is not None:
             first.append((start, path))
     if rig is None or size is None or not first:
@@ -151,6 +160,24 @@ def _image(cdr: bytes) -> np.ndarray:
     )
 
 
+def _absolute(file: Any, base: Path) -> Any:
+    def one(name: Any) -> Any:
+        return name if not isinstance(name, str) or os.path.isabs(name) else str(base / name)
+
+    return [one(n) for n in file] if isinstance(file, list) else one(file)
+
+
+def _where(info: ValidationInfo) -> tuple[bool, Path | None, Path | None]:
+    """Whether the validators may read the recording, relative to which
+    folder, and inside which folder it must lie (the config loader's
+    context; code that builds a model itself reads from the working folder)."""
+    ctx = info.context
+    if ctx is None:
+        return True, None, None
+    base = ctx.get("base_dir")
+    return base is not None, base, ctx.get("confine_to")
+
+
 class ReplayCameras(BaseModel):
     """The size of the recorded views (filled in from the file)."""
 
@@ -173,22 +200,29 @@ class ReplayFields(RigFields):
     loop: bool = False
     start_s: float = Field(default=0.0, ge=0.0)
     end_s: float | None = Field(default=None, gt=0.0)
-    cameras: ReplayCameras
+    cameras: ReplayCameras | None = None  # from the recording
 
     CAMERA_SETTINGS: ClassVar[tuple[str, ...]] = ()
 
     @model_validator(mode="before")
     @classmethod
-    def _from_the_recording(cls, data: Any) -> Any:
+    def _from_the_recording(cls, data: Any, info: ValidationInfo) -> Any:
         """The views' size, and the recorded matcher, ROI and scan where the
-        config gives none, from the file itself."""
+        config gives none, from the file itself (relative to the config
+        file's folder). A rig given over HTTP is not read until its file is
+        known to lie in the data folder."""
         if not isinstance(data, Mapping) or "file" not in data:
             return data
-        try:
-            recording = inspect(expand(data["file"]))
-        except ValueError:
-            return data  # the field check below names the problem
+        reads, base, confine = _where(info)
+        if not reads:
+            return data
         out = dict(data)
+        if base is not None:  # relative to the config file's folder from here on
+            out["file"] = _absolute(data["file"], base)
+        try:
+            recording = inspect(expand(out["file"], None, confine))
+        except ValueError:
+            return out  # the field check below names the problem
         w, h = recording.image_size
         out.setdefault("cameras", {"width": w, "height": h})
         recorded = recording.settings or {}
@@ -201,8 +235,10 @@ class ReplayFields(RigFields):
 
     @field_validator("file")
     @classmethod
-    def _readable(cls, v: str | list[str]) -> str | list[str]:
-        inspect(expand(v))
+    def _readable(cls, v: str | list[str], info: ValidationInfo) -> str | list[str]:
+        reads, _, confine = _where(info)
+        if reads:
+            inspect(expand(v, None, confine))  # made absolute above
         return v
 
     @model_validator(mode="after")

@@ -571,9 +571,17 @@ def _plain_values(data: Any) -> tuple[Any, list[tuple[tuple[Any, ...], str]]]:
 
 
 def validate_document(
-    data: Any, positions: dict | None = None, base_dir: Path | None = None
+    data: Any,
+    positions: dict | None = None,
+    base_dir: Path | None = None,
+    confine_to: Path | None = None,
 ) -> tuple[ConfigFile | None, list[ConfigIssue]]:
-    """Validate a parsed document; returns the config or every problem in it."""
+    """Validate a parsed document; returns the config or every problem in it.
+
+    The validators see ``base_dir`` (where relative files are, None: files are
+    not to be read yet, a rig given over HTTP before its paths are held in
+    the data folder) and ``confine_to`` (the folder every file a validator
+    reads must lie in) as their context."""
     positions = positions or {}
 
     def line(loc: tuple[Any, ...]) -> int | None:
@@ -589,7 +597,11 @@ def validate_document(
         # strict: "5" is not a number, true is not 1, 5.0 is not an integer; JSON
         # mode, so a YAML list still gives a tuple and a string a path
         model = ConfigFile.validating_model()
-        checked: Any = model.model_validate_json(json.dumps(plain, allow_nan=False), strict=True)
+        checked: Any = model.model_validate_json(
+            json.dumps(plain, allow_nan=False),
+            strict=True,
+            context={"base_dir": base_dir, "confine_to": confine_to},
+        )
         config = ConfigFile.model_construct(rigs=checked.rigs, service=checked.service)
     except ValidationError as exc:
         for err in exc.errors():

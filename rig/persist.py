@@ -100,12 +100,16 @@ def _strip_rig(issue: ConfigIssue) -> Problem:
     return Problem(path or "body", issue.message)
 
 
-def validate_rig(doc: Any, base_dir: Path | None = None) -> tuple[_RigBase | None, list[Problem]]:
+def validate_rig(
+    doc: Any, base_dir: Path | None = None, confine_to: Path | None = None
+) -> tuple[_RigBase | None, list[Problem]]:
     """Check one rig's document as the config file's loader checks a rig
     (strict types, the kind's model, cross-field checks, files that exist
-    relative to ``base_dir``); returns the rig with its paths made absolute,
-    or the problems with paths inside the rig (``matcher.block_size``)."""
-    config, issues = _validate_document({"rigs": [doc]}, None, base_dir)
+    relative to ``base_dir``; without it no file is read); returns the rig
+    with its paths made absolute, or the problems with paths inside the rig
+    (``matcher.block_size``). ``confine_to``: a file a validator reads (a
+    replay's recordings, a glob's matches) must lie inside that folder."""
+    config, issues = _validate_document({"rigs": [doc]}, None, base_dir, confine_to)
     if issues or config is None:
         return None, [_strip_rig(i) for i in issues]
     if base_dir is not None:
@@ -124,8 +128,8 @@ class NamedFile:
     (``loc``), the model and attribute holding it, and what was given."""
 
     loc: tuple[str | int, ...]
-    owner: BaseModel
-    attr: str
+    owner: Any  # the model holding it, or the list (a replay's files)
+    attr: str | int
     value: str
     device: bool  # a device node (or a file to replay), not only a file
 
@@ -152,6 +156,12 @@ def named_files(model: BaseModel, loc: tuple[str | int, ...] = ()) -> Iterator[N
                     yield from named_files(item, (*here, i))
         elif isinstance(value, Path):
             yield NamedFile(here, model, name, str(value), device=False)
+        elif name == "file" and isinstance(value, str):  # a replay's recording (or a glob)
+            yield NamedFile(here, model, name, value, device=False)
+        elif name == "file" and isinstance(value, list):
+            for i, item in enumerate(value):
+                if isinstance(item, str):
+                    yield NamedFile((*here, i), value, i, item, device=False)
         elif isinstance(value, str) and (
             (name == "device") or (name == "port" and isinstance(model, TriggerConfig))
         ):
@@ -281,14 +291,18 @@ def _is_device_node(path: Path) -> bool:
 
 def _set(named: NamedFile, resolved: str, changed: list[tuple[tuple[str | int, ...], str]]) -> None:
     """Give the field its resolved path (a ``serial://`` port keeps its scheme)."""
-    new: Any = Path(resolved) if isinstance(getattr(named.owner, named.attr), Path) else resolved
+    attr = named.attr
+    held = named.owner[attr] if isinstance(attr, int) else getattr(named.owner, attr)
+    new: Any = Path(resolved) if isinstance(held, Path) else resolved
     if named.device and named.attr == "port" and "://" in named.value:
         new = f"{named.value.partition('://')[0]}://{resolved}"
     extra = getattr(named.owner, "__pydantic_extra__", None)
-    if extra is not None and named.attr in extra:  # a sink's option
+    if isinstance(named.owner, list) and isinstance(named.attr, int):  # one of a list of files
+        named.owner[named.attr] = new
+    elif extra is not None and named.attr in extra:  # a sink's option
         extra[named.attr] = new
     else:
-        object.__setattr__(named.owner, named.attr, new)
+        object.__setattr__(named.owner, str(named.attr), new)
     changed.append((named.loc, str(new)))
 
 
@@ -309,7 +323,7 @@ def validate_posted_rig(
     problems, changed = confine_files(rig, root)
     if problems:
         return None, problems, doc
-    rig, problems = validate_rig(_with_paths(doc, changed), root)
+    rig, problems = validate_rig(_with_paths(doc, changed), root, confine_to=root)
     return rig, problems, _with_paths(doc, changed, relative_to=file_dir)
 
 

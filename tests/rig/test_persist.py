@@ -177,3 +177,26 @@ def test_devices_and_replays_named_over_http_stay_in_the_data_folder(tmp_path: P
     zed = {"kind": "zed", "name": "z", "cameras": {"factory_calibration_dir": "/etc"}}
     rig, problems, _ = validate_posted_rig(zed, root, tmp_path)
     assert rig is None and [p.field for p in problems] == ["cameras.factory_calibration_dir"]
+
+
+def test_a_replays_recordings_named_over_http_stay_in_the_data_folder(tmp_path: Path) -> None:
+    """A replay's file is held inside the data folder, and nothing outside it
+    is read or told of: the same answer for a file there or not."""
+    root = tmp_path / "data"
+    root.mkdir()
+    (tmp_path / "secret.mcap").write_text("not a recording")
+    answers = []
+    for name in (str(tmp_path / "secret.mcap"), str(tmp_path / "absent.mcap"), "../secret.mcap"):
+        rig, problems, _ = validate_posted_rig({"kind": "replay", "name": "r", "file": name}, root)
+        assert rig is None
+        ((field, message),) = [(p.field, p.message) for p in problems]
+        answers.append(message.replace(repr(name), "NAME"))
+        assert field == "file" and "data folder" in message
+    assert len(set(answers)) == 1  # nothing says whether the file exists
+    # a symlink inside the folder that a glob finds, leading out of it
+    (root / "flights").mkdir()
+    (root / "flights" / "a.mcap").symlink_to(tmp_path / "secret.mcap")
+    rig, problems, _ = validate_posted_rig(
+        {"kind": "replay", "name": "r", "file": ["flights/*.mcap"]}, root
+    )
+    assert rig is None and "leads out of the service's data folder" in problems[0].message

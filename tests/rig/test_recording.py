@@ -501,7 +501,9 @@ def test_a_replay_keeps_the_recorded_timing_and_loops_with_numbers_running_on(
     out = tmp_path / "flight.mcap"
     assert record(tmp_path, "--pairs", "4", "-o", str(out)).returncode == 0
     rig, keep = replay_rig(
-        tmp_path, f"rigs:\n  - {{kind: replay, name: again, file: {out}, rate: 1.0, loop: true}}\n"
+        # a relative file: beside the config file, wherever the rig is run from
+        tmp_path,
+        "rigs:\n  - {kind: replay, name: again, file: flight.mcap, rate: 1.0, loop: true}\n",
     )
     try:
         wait_until(lambda: len(keep.got) >= 10, 120, "ten pairs, over two loops")
