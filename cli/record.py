@@ -14,8 +14,10 @@ from rigsync.rig.ros2 import DEFAULT_TOPICS, RESULT_TOPICS
 
 from .console import fail, fail_lines, line, print_json
 
-#: how long a rig may take to give its first pair before the recording gives up
-FIRST_PAIR_S = 60.0
+#: how long a rig may go without a new pair before the recording gives up
+NO_PAIR_S = 60.0
+#: how long the recorder may take to write what is queued once the rig stops
+DRAIN_S = 300.0
 
 
 def _rig(config: Path | None, name: str | None) -> _RigBase:
@@ -56,7 +58,7 @@ def record(
     ] = None,
     rig: Annotated[str | None, typer.Option(help="The rig to record (of --config).")] = None,
     seconds: Annotated[
-        float | None, typer.Option(help="Record this many seconds of the rig's pairs.", min=0.0)
+        float | None, typer.Option(help="Record this many seconds of the rig's pairs.", min=0.001)
     ] = None,
     pairs: Annotated[int | None, typer.Option(help="Record this many pairs.", min=1)] = None,
     topics: Annotated[
@@ -118,7 +120,8 @@ def record(
         problem = str(exc)
     finally:
         managed.stop()
-        runner.close()
+        if not runner.close(DRAIN_S):  # what is queued written, the file closed whole
+            problem = problem or f"the recorder did not finish writing within {DRAIN_S:.0f} s"
     books = {**sink.books(), "rig": cfg.name, "path": str(out), "topics": chosen}
     books["dropped"] = runner.dropped
     if as_json:
@@ -158,15 +161,20 @@ def _wait(
         transient=False,
     ) as progress:
         task = progress.add_task("record", total=total, mb=0.0, dropped=0)
+        last_pairs, last_change = 0, started
         while not sink.done.wait(0.25):
             books = sink.books()
             done = books["pairs"] if pairs is not None else books["seconds"]
             progress.update(task, completed=done, mb=books["bytes"] / 1e6, dropped=books["dropped"])
-            if books["pairs"] == 0 and time.monotonic() - started > FIRST_PAIR_S:
+            now = time.monotonic()
+            if books["pairs"] != last_pairs:
+                last_pairs, last_change = books["pairs"], now
+            elif now - last_change > NO_PAIR_S:  # a rig that failed, a replay that ended
                 state = getattr(rig, "state", "?")
                 reason = getattr(rig, "reason", None)
                 raise RecordingError(
-                    f"no pair within {FIRST_PAIR_S:.0f} s (the rig is {state}: {reason})"
+                    f"no new pair for {NO_PAIR_S:.0f} s after {last_pairs} "
+                    f"(the rig is {state}: {reason})"
                 )
         progress.update(task, completed=total)
 

@@ -35,7 +35,14 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
-from .base import CameraBase, CameraInfo, DeviceConfigError, DeviceDisconnected, Frame
+from .base import (
+    CameraBase,
+    CameraInfo,
+    DeviceConfigError,
+    DeviceDisconnected,
+    DeviceTimeout,
+    Frame,
+)
 from .config import RigFields, Views
 from .families import CalibrationSource, RigParts
 
@@ -267,6 +274,7 @@ class ReplayCamera(CameraBase):
         self.start_ns = int(start_s * 1e9)
         self.end_ns = int(end_s * 1e9) if end_s is not None else None
         self._pairs: Iterator[tuple[int, int, np.ndarray]] | None = None
+        self._pending: tuple[int, int, np.ndarray] | None = None  # read, not yet due
         self._ended = False
         self._t0: tuple[int, int] | None = None  # (first stamp played, monotonic then)
         self._published = threading.Condition()
@@ -281,7 +289,7 @@ class ReplayCamera(CameraBase):
         self._pairs = self._iterate()
 
     def _close(self) -> None:
-        self._pairs = None
+        self._pairs = self._pending = None
 
     def _start(self) -> None:
         self._t0 = None
@@ -349,20 +357,28 @@ class ReplayCamera(CameraBase):
     def _read(self, timeout: float) -> Frame:
         if self._pairs is None or self._ended:
             raise EndOfRecording(self.name, "end of the recording (loop: false)")
-        if self.rate == 0.0:
+        if self.rate == 0.0 and self._pending is None:
             self._wait_for_the_rig(timeout)
-        try:
-            seq, stamp, image = next(self._pairs)
-        except StopIteration:
-            self._ended = True
-            raise EndOfRecording(self.name, "end of the recording (loop: false)") from None
+        if self._pending is None:
+            try:
+                self._pending = next(self._pairs)
+            except StopIteration:
+                self._ended = True
+                raise EndOfRecording(self.name, "end of the recording (loop: false)") from None
+        seq, stamp, image = self._pending
         if self.rate > 0.0:
             now = time.monotonic_ns()
             if self._t0 is None:
                 self._t0 = (stamp, now)
             due = self._t0[1] + int((stamp - self._t0[0]) / self.rate)
+            if due - now > timeout * 1e9:  # a gap in the recording: the pair waits
+                time.sleep(timeout)
+                raise DeviceTimeout(
+                    self.name, f"the next recorded pair is {(due - now) / 1e9:.1f} s away"
+                )
             if due > now:
                 time.sleep((due - now) / 1e9)
+        self._pending = None
         with self._published:
             self._handed += 1
         return Frame(image, time.monotonic_ns(), self.name, stamp, seq, seq)

@@ -1005,7 +1005,9 @@ class ManagedRig:
         with self._manage_lock:
             if self.recording is not None and not self.recording.done.is_set():
                 raise RuntimeError(f"rig {self.name!r} is recording to {self.recording.template}")
-            self._detach_recording()
+            old = self._detach_recording()
+            if old is not None:
+                old.close(self.RECORDING_DRAIN_S)  # finished already: closes at once
             runner = SinkRunner(self.name, "recording", "mcap", sink)
             self.recording, self._recording_runner = sink, runner
             self._attached = [*self._attached, runner]
@@ -1019,12 +1021,17 @@ class ManagedRig:
                 if not health:
                     self._spawn("sink-health", self._health_step, lambda: 1.0, lowest=False)
 
+    #: how long ending a recording waits for its queue to be written
+    RECORDING_DRAIN_S = 120.0
+
     def end_recording(self) -> dict[str, Any] | None:
         """Stop the recording (what is queued is written, the file closed
         whole); its books, or None when there was none."""
         with self._manage_lock:
             sink = self.recording
-            self._detach_recording()
+            runner = self._detach_recording()
+        if runner is not None:  # outside the lock: a full queue of pairs takes a while
+            runner.close(self.RECORDING_DRAIN_S)
         return sink.books() if sink is not None else None
 
     def recording_status(self) -> dict[str, Any] | None:
@@ -1036,13 +1043,14 @@ class ManagedRig:
             books["dropped"] = runner.dropped
         return books
 
-    def _detach_recording(self) -> None:
+    def _detach_recording(self) -> SinkRunner | None:
+        """No more results to the recording; its runner, for the caller to close."""
         runner = self._recording_runner
         if runner is None:
-            return
+            return None
         self._attached = [r for r in self._attached if r is not runner]
         self._recording_runner = None
-        runner.close()
+        return runner
 
     # -- readers ------------------------------------------------------------------------
     @property

@@ -20,6 +20,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import logging
+import string
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -157,17 +158,43 @@ def _text(value: Any) -> str:
     return value if isinstance(value, str) else json.dumps(value, default=str, sort_keys=True)
 
 
+PLACEHOLDERS = ("rig", "start", "index")
+
+
+def _checked_template(path: str) -> str:
+    """A file name with at most the bare placeholders ``{rig}``, ``{start}``
+    and ``{index}``: no format spec or attribute, so what fills them (a rig
+    name, a time, a number) can never make ``..`` of a checked path."""
+    try:
+        fields = list(string.Formatter().parse(path))
+    except ValueError as exc:
+        raise ValueError(f"path: {exc} in {path!r} (use {{{{ and }}}} for braces)") from None
+    for _text, field, spec, conversion in fields:
+        if field is None:
+            continue
+        if field not in PLACEHOLDERS or spec or conversion:
+            raise ValueError(
+                f"path: placeholder {{{field}{'!' + conversion if conversion else ''}"
+                f"{':' + spec if spec else ''}}} in {path!r}; expected only "
+                + ", ".join(f"{{{p}}}" for p in PLACEHOLDERS)
+            )
+    return path
+
+
 def _stamp(ns: int) -> str:
     """A file name's time: UTC, to the second, no separators a shell minds."""
     return dt.datetime.fromtimestamp(ns / 1e9, dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+
+
+_UNWRITTEN = object()  # no calibration (nor frames) written to the open file yet
 
 
 class McapSink:
     """The ``mcap`` sink: every result of rig ``rig`` into ``path``, a file
     name that may hold ``{rig}``, ``{start}`` (the file's first stamp, UTC)
     and ``{index}`` (0, 1, ... as files split). With ``split_mb`` a new file
-    starts once one holds that many MB; without ``{start}`` or ``{index}``
-    in the name, ``-{index}`` goes before its suffix so no file is reused.
+    starts once one holds that many MB; without ``{index}`` in the name,
+    ``-000``, ``-001``, ... go before its suffix so no file is reused.
 
     ``max_pairs`` / ``max_seconds``: the recording stops (state ``stopped``)
     after that many pairs, or once a pair's stamp is that many seconds past
@@ -196,7 +223,7 @@ class McapSink:
         if split_mb is not None and not split_mb > 0:
             raise ValueError(f"split_mb: expected a size in MB above 0, got {split_mb!r}")
         self.rig = rig
-        self.template = str(path)
+        self.template = _checked_template(str(path))
         self.mapping = Ros2Mapping(rig, topics)
         self.compression = compression
         self.split_bytes = int(split_mb * 1024 * 1024) if split_mb else None
@@ -216,7 +243,7 @@ class McapSink:
         self.state = "waiting"  # waiting (no pair yet), recording, stopped, failed
         self._file: McapFile | None = None
         self._settings: dict[str, Any] | None = None
-        self._calibration: Any = None
+        self._calibration: Any = _UNWRITTEN
         self._books: Callable[[], Mapping[str, Any]] | None = None
         self._lock = threading.RLock()  # books() is read under it, also from write_health
         self._index = 0
@@ -238,7 +265,7 @@ class McapSink:
             return
         with self._guard():
             f = self._open(stamp)
-            if result.calibration is not self._calibration:
+            if self._calibration is _UNWRITTEN or result.calibration is not self._calibration:
                 self._calibration = result.calibration
                 self._write_calibration(f, result)
             for message in self.mapping.result_messages(result):
@@ -315,7 +342,7 @@ class McapSink:
         fields = {"rig": self.rig, "start": _stamp(stamp_ns), "index": self._index}
         name = self.template.format(**fields)
         splits = self.split_bytes is not None or self._index > 0
-        if splits and "{start}" not in self.template and "{index}" not in self.template:
+        if splits and "{index}" not in self.template:  # two splits may share a second
             p = Path(name)
             name = str(p.with_name(f"{p.stem}-{self._index:03d}{p.suffix}"))
         return Path(name)
@@ -342,7 +369,7 @@ class McapSink:
         if self._settings is not None:
             f.metadata("settings", self._settings)
             f.write(self.mapping.settings_message(self._settings, stamp_ns))
-        self._calibration = None  # each file carries the calibration and frames
+        self._calibration = _UNWRITTEN  # each file carries the calibration and frames
         return f
 
     def _write_calibration(self, f: McapFile, result: Any) -> None:
@@ -418,6 +445,8 @@ def mcap_sink(rig: str, options: dict[str, Any]) -> McapSink:
             "an mcap sink takes path (and split_mb, topics, compression, overwrite), got "
             + (", ".join(sorted(options)) or "nothing")
         )
+    if not isinstance(options["path"], str):
+        raise ValueError(f"path: expected a file name, got {options['path']!r}")
     topics = options.get("topics", sorted(DEFAULT_TOPICS))
     if isinstance(topics, str) or not all(isinstance(t, str) for t in topics):
         raise ValueError(f"topics: expected a list of {', '.join(RESULT_TOPICS)}, got {topics!r}")

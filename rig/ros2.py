@@ -6,8 +6,10 @@ message definitions independent of ours: it gives each type's ``ros2msg``
 schema text and serialises to CDR exactly as a ROS 2 node does, so
 ``ros2 bag``, Foxglove and rosbags read what rigsync writes.
 
-Topics of a rig ``<rig>`` (every stamp is the trigger's wall-clock time, the
-one served as ``X-Rigsync-Stamp-Ns``; both images of a pair carry it):
+Topics of a rig ``<rig>`` (its name as a ROS 2 namespace, :func:`ros_namespace`:
+``uav-front`` is ``/uav_front/...``; every stamp is the trigger's wall-clock
+time, the one served as ``X-Rigsync-Stamp-Ns``; both images of a pair carry
+it):
 
 ==============================  =======================================
 ``/<rig>/left/image_raw``       sensor_msgs/Image, mono8 or bgr8 (raw, lossless)
@@ -36,6 +38,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from functools import cache
@@ -100,6 +103,14 @@ class Message:
     stamp_ns: int
 
 
+def ros_namespace(rig: str) -> str:
+    """The rig's name as a ROS 2 topic namespace: ROS 2 names take letters,
+    digits and underscores, not starting with a digit, so ``uav-front`` is
+    ``uav_front`` and ``2cams`` is ``rig_2cams``."""
+    name = re.sub(r"[^A-Za-z0-9_]", "_", rig)
+    return f"rig_{name}" if not name or name[0].isdigit() else name
+
+
 def frames(rig: str) -> dict[str, str]:
     return {
         "base": f"{rig}_base_link",
@@ -124,13 +135,14 @@ class Ros2Mapping:
                 f"expected some of {', '.join(RESULT_TOPICS)}"
             )
         self.rig = rig
+        self.namespace = ros_namespace(rig)
         self.topics = frozenset(wanted)
         self.frames = frames(rig)
         self._types = typestore().types
         self._tf_baseline: float | None = None
 
     def topic(self, name: str) -> str:
-        return f"/{self.rig}/{name}"
+        return f"/{self.namespace}/{name}"
 
     # -- pieces ------------------------------------------------------------------------
     def _header(self, stamp_ns: int, frame_id: str) -> Any:

@@ -96,16 +96,10 @@ def start_recording(
         )
     if rig.recording is not None and not rig.recording.done.is_set():
         raise refuse(409, [Problem("rig", f"rig {rig.name!r} is recording already")])
-    sink = McapSink(
-        rig.name,
-        path,
-        topics=body.topics if body.topics is not None else sorted(DEFAULT_TOPICS),
-        compression=body.compression,
-        overwrite=body.overwrite,
-        max_pairs=body.pairs,
-        max_seconds=body.seconds,
-        metadata={"config": {"rig": rig.config.model_dump_json()}},
-    )
+    try:
+        sink = _sink(rig, path, body)
+    except ValueError as exc:  # a placeholder it does not know
+        raise refuse(422, [Problem("path", str(exc).removeprefix("path: "))]) from None
     try:
         sink._open(time.time_ns())  # the file made (or refused) now, not at the first pair
     except RecordingError as exc:
@@ -116,6 +110,19 @@ def start_recording(
         sink.close()
         raise refuse(409, [Problem("rig", str(exc))]) from None
     return _state(rig, rig.recording_status() or sink.books())
+
+
+def _sink(rig: Any, path: Any, body: RecordingRequest) -> McapSink:
+    return McapSink(
+        rig.name,
+        path,
+        topics=body.topics if body.topics is not None else sorted(DEFAULT_TOPICS),
+        compression=body.compression,
+        overwrite=body.overwrite,
+        max_pairs=body.pairs,
+        max_seconds=body.seconds,
+        metadata={"config": {"rig": rig.config.model_dump_json()}},
+    )
 
 
 @router.get(

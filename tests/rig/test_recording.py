@@ -414,6 +414,7 @@ def test_a_recording_over_http_starts_counts_and_stops(served: Any, tmp_path: Pa
         ({"path": "../outside.mcap"}, "path", "data folder"),
         ({"path": "/etc/x.mcap"}, "path", "data folder"),
         ({"path": "flight.bag"}, "path", "must end in .mcap"),
+        ({"path": "{rig:.>2.0}/x.mcap"}, "path", "expected only {rig}, {start}, {index}"),
         ({"path": "a.mcap", "seconds": -1}, "seconds", "greater than 0"),
         ({"path": "a.mcap", "topics": ["scan/sideways"]}, "topics", "scan/horizontal"),
         ({"path": "a.mcap", "compression": "gzip"}, "compression", "zstd"),
@@ -526,3 +527,16 @@ def test_a_replay_of_no_recording_is_refused_naming_the_file(tmp_path: Path) -> 
         load_config(cfg)
     text = "\n".join(issue.format(cfg) for issue in err.value.issues)
     assert f"no recording at {str(tmp_path / 'none.mcap')!r}" in text
+
+
+def test_placeholders_are_the_bare_three_and_names_are_ros_names(tmp_path: Path) -> None:
+    from rigsync.rig.ros2 import ros_namespace
+
+    for bad in ("x/{rig:.>2.0}/a.mcap", "{rig.__class__}.mcap", "{when}.mcap", "a{.mcap"):
+        with pytest.raises(ValueError, match=r"^path: "):
+            McapSink("sim", tmp_path / bad)
+    assert [ros_namespace(n) for n in ("sim", "uav-front", "2cams")] == [
+        "sim",
+        "uav_front",
+        "rig_2cams",
+    ]
