@@ -280,15 +280,7 @@ class McapSink:
 
     def _stop(self) -> None:
         """The asked-for length is recorded: close the file, write no more."""
-        with self._lock:
-            if self.state in ("stopped", "failed"):
-                return
-            self.state = "stopped"
-            try:
-                self._close_file()
-            except OSError as exc:
-                self._fail(exc)
-        self.done.set()
+        self._end(only_if_running=True)
 
     def write_settings(self, settings: dict[str, Any]) -> None:
         self._settings = dict(settings)
@@ -305,7 +297,12 @@ class McapSink:
             self._file.write(msg)
 
     def close(self) -> None:
+        self._end(only_if_running=False)
+
+    def _end(self, *, only_if_running: bool) -> None:
         with self._lock:
+            if self.state in ("stopped", "failed") and only_if_running:
+                return
             if self.state in ("recording", "waiting"):
                 self.state = "stopped"
             try:

@@ -132,10 +132,7 @@ def _sink(rig: Any, path: Any, body: RecordingRequest) -> McapSink:
     summary="The rig's recording: state, bytes, pairs, drops",
 )
 def get_recording(_: RequireToken, rig: RigDep) -> dict[str, Any]:
-    books = rig.recording_status()
-    if books is None:
-        raise refuse(404, [Problem("rig", f"rig {rig.name!r} has not been recorded")])
-    return _state(rig, books)
+    return _state(rig, _recorded(rig, rig.recording_status()))
 
 
 @router.delete(
@@ -145,7 +142,11 @@ def get_recording(_: RequireToken, rig: RigDep) -> dict[str, Any]:
     summary="End the rig's recording (the file closed whole)",
 )
 def stop_recording(_: RequireToken, rig: RigDep) -> dict[str, Any]:
-    books = rig.end_recording()
+    books = _recorded(rig, rig.end_recording())
+    return _state(rig, rig.recording_status() or books)
+
+
+def _recorded(rig: RigDep, books: dict[str, Any] | None) -> dict[str, Any]:
     if books is None:
         raise refuse(404, [Problem("rig", f"rig {rig.name!r} has not been recorded")])
-    return _state(rig, rig.recording_status() or books)
+    return books
