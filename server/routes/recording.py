@@ -128,7 +128,7 @@ def _sink(rig: Any, path: Any, body: RecordingRequest) -> McapSink:
 @router.get(
     "/rigs/{rig}/recording",
     response_model=RecordingState,
-    responses=errors(401, 404, e404="no rig of that name, or it was never recorded"),
+    responses=errors(401, 404, 422, e404="no rig of that name, or it was never recorded"),
     summary="The rig's recording: state, bytes, pairs, drops",
 )
 def get_recording(_: RequireToken, rig: RigDep) -> dict[str, Any]:
@@ -138,7 +138,7 @@ def get_recording(_: RequireToken, rig: RigDep) -> dict[str, Any]:
 @router.delete(
     "/rigs/{rig}/recording",
     response_model=RecordingState,
-    responses=errors(401, 404, e404="no rig of that name, or it was never recorded"),
+    responses=errors(401, 404, 422, e404="no rig of that name, or it was never recorded"),
     summary="End the rig's recording (the file closed whole)",
 )
 def stop_recording(_: RequireToken, rig: RigDep) -> dict[str, Any]:

@@ -217,9 +217,12 @@ def test_the_udp_sink_sends_each_obstacle_report_as_a_datagram() -> None:
     receiver.bind(("127.0.0.1", 0))
     receiver.settimeout(120)
     port = receiver.getsockname()[1]
-    config = SimRig(
+    config = SimRig(  # small and at 5 Hz: one report is all the test reads
         name="udp",
         kind="sim",
+        cameras={"width": 376, "height": 240},
+        trigger={"port": "sim://", "rate_hz": 5.0},
+        sim={"supersample": 1},
         obstacles={"enabled": True},
         sinks=[{"kind": "udp", "address": f"127.0.0.1:{port}"}],
     )
