@@ -80,7 +80,8 @@ def test_every_pair_failing_degrades_with_the_reason_and_recovers() -> None:
         assert "processing failed" in reason and "matcher exploded" in reason
         # the snapshot carries the reason (its count of pairs may have grown meanwhile)
         snapped = rt.snapshot()["reason"]
-        assert snapped.startswith("processing failed for the last") and "matcher exploded" in snapped
+        assert snapped.startswith("processing failed for the last")
+        assert "matcher exploded" in snapped
         assert not rig.pairs
         switch.on = False
         wait_until(lambda: rt.state is RigState.RUNNING, 60, "the rig to recover")
