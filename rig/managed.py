@@ -758,6 +758,7 @@ class ManagedRig:
         (:mod:`rigsync.rig.odometry`). A rig without intrinsics gets no
         thread, only the reason in its status."""
         worker = OdometryWorker(self.name, self.config.odometry)
+        worker.on_pose.append(lambda pose: self._offer("write_odometry", pose))
         self.odometry = worker
         if self._panoramic:
             worker.unavailable = (

@@ -289,6 +289,13 @@ class McapSink:
         with self._guard():
             self._file.write(self.mapping.settings_message(settings, self.clock()))
 
+    def write_odometry(self, pose: Any) -> None:
+        if self._file is None or self.state != "recording":
+            return
+        with self._guard():
+            self._file.write(self.mapping.odometry(pose), sequence=pose.seq)
+            self._file.write(self.mapping.odometry_tf(pose), sequence=pose.seq)
+
     def write_health(self, health: dict[str, Any]) -> None:
         if self._file is None or self.state != "recording":
             return

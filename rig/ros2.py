@@ -21,9 +21,11 @@ it):
 ``/<rig>/scan/horizontal``      sensor_msgs/LaserScan
 ``/<rig>/scan/vertical``        sensor_msgs/LaserScan
 ``/<rig>/points2``              sensor_msgs/PointCloud2 (only when asked for)
+``/<rig>/odom``                 nav_msgs/Odometry, while odometry runs
 ``/<rig>/rigsync/settings``     std_msgs/String, the settings in force (JSON)
 ``/diagnostics``                diagnostic_msgs/DiagnosticArray, once a second
 ``/tf_static``                  tf2_msgs/TFMessage, the rig's frames
+``/tf``                         tf2_msgs/TFMessage, ``<rig>_odom`` -> base, with odom
 ==============================  =======================================
 
 Frames (REP 103/105): ``<rig>_base_link`` (x forward, y left, z up) at the
@@ -66,6 +68,7 @@ POINT_CLOUD = "sensor_msgs/msg/PointCloud2"
 STRING = "std_msgs/msg/String"
 DIAGNOSTICS = "diagnostic_msgs/msg/DiagnosticArray"
 TF = "tf2_msgs/msg/TFMessage"
+ODOMETRY = "nav_msgs/msg/Odometry"
 
 #: ROS's DiagnosticStatus levels
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
@@ -303,6 +306,46 @@ class Ros2Mapping:
             cloud = self.point_cloud(result)
             if cloud is not None:
                 yield Message(self.topic("points2"), POINT_CLOUD, cloud, stamp)
+
+    def odometry(self, pose: Any) -> Message:
+        """nav_msgs/Odometry of a tracked pose: the base (``<rig>_base_link``,
+        x forward, y left, z up) in ``<rig>_odom``, the frame of the pose the
+        odometry started (or last restarted) from; no twist or covariance
+        (zeros: not estimated)."""
+        t = self._types
+        body = pose.result.to_json("body")
+        x, y, z = (float(v) for v in body["position"])
+        qx, qy, qz, qw = (float(v) for v in body["quaternion"])
+        msg = t[ODOMETRY](
+            header=self._header(pose.stamp_ns, f"{self.rig}_odom"),
+            child_frame_id=self.frames["base"],
+            pose=t["geometry_msgs/msg/PoseWithCovariance"](
+                pose=t["geometry_msgs/msg/Pose"](
+                    position=t["geometry_msgs/msg/Point"](x=x, y=y, z=z),
+                    orientation=t["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+                ),
+                covariance=np.zeros(36),
+            ),
+            twist=t["geometry_msgs/msg/TwistWithCovariance"](
+                twist=t["geometry_msgs/msg/Twist"](
+                    linear=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                    angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                ),
+                covariance=np.zeros(36),
+            ),
+        )
+        return Message(self.topic("odom"), ODOMETRY, msg, int(pose.stamp_ns))
+
+    def odometry_tf(self, pose: Any) -> Message:
+        """The same pose on ``/tf`` (``<rig>_odom`` -> ``<rig>_base_link``), so
+        a viewer places the rig's frames in the odometry's."""
+        body = pose.result.to_json("body")
+        x, y, z = (float(v) for v in body["position"])
+        qx, qy, qz, qw = (float(v) for v in body["quaternion"])
+        moved = self._transform(
+            int(pose.stamp_ns), f"{self.rig}_odom", self.frames["base"], (x, y, z), (qx, qy, qz, qw)
+        )
+        return Message("/tf", TF, self._types[TF](transforms=[moved]), int(pose.stamp_ns))
 
     def settings_message(self, settings: Mapping[str, Any], stamp_ns: int) -> Message:
         text = json.dumps(settings, default=str, sort_keys=True)

@@ -17,7 +17,9 @@ trigger order. Beside results a sink may take, if it defines them:
   trigger, matcher, ROI, scan, calibration), when the rig starts and after
   every change;
 - ``write_health(health: dict)``: a health snapshot, once a second;
-- ``write_obstacles(report)``: each obstacle report as clustering makes it.
+- ``write_obstacles(report)``: each obstacle report as clustering makes it;
+- ``write_odometry(pose)``: each pose the rig's odometry tracks (with
+  ``odometry.enabled``).
 
 They are queued with the results, in the order they happened.
 
@@ -54,7 +56,7 @@ RESERVED = ("kind", "name", "queue_size")
 DEFAULT_QUEUE = 64  # items a sink may fall behind before it loses the oldest result
 
 #: what a runner hands its sink: the method's name and what its queue item holds
-METHODS = ("write", "write_settings", "write_health", "write_obstacles")
+METHODS = ("write", "write_settings", "write_health", "write_obstacles", "write_odometry")
 
 
 @runtime_checkable

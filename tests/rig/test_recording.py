@@ -540,3 +540,31 @@ def test_placeholders_are_the_bare_three_and_names_are_ros_names(tmp_path: Path)
         "uav_front",
         "rig_2cams",
     ]
+
+
+def test_odometry_is_recorded_as_odom_and_tf(tmp_path: Path) -> None:
+    out = tmp_path / "odom.mcap"
+    text = SMALL + "    odometry: {enabled: true}\n"
+    proc = record(tmp_path, "--seconds", "3", "-o", str(out), config=text)
+    assert proc.returncode == 0, proc.stderr
+    pairs: dict[int, int] = {}  # stamp -> the pair's sequence
+    odom: list[tuple[int, Any]] = []
+    tf: list[Any] = []
+    for _, channel, message, msg in decoded(out):
+        if channel.topic == "/sim/left/image_raw":
+            pairs[stamp_ns(msg)] = message.sequence
+        elif channel.topic == "/sim/odom":
+            odom.append((message.sequence, msg))
+        elif channel.topic == "/tf":
+            tf.append(msg)
+    assert odom, "no pose recorded"
+    for sequence, msg in odom:
+        assert pairs[stamp_ns(msg)] == sequence  # the pose of a recorded pair, by its number
+        assert msg.header.frame_id == "sim_odom" and msg.child_frame_id == "sim_base_link"
+        q = msg.pose.pose.orientation
+        assert np.hypot.reduce([q.x, q.y, q.z, q.w]) == pytest.approx(1.0, abs=1e-6)
+        p = msg.pose.pose.position
+        assert np.hypot.reduce([p.x, p.y, p.z]) < 0.05  # the sim rig stands still
+    (moved,) = tf[-1].transforms
+    assert (moved.header.frame_id, moved.child_frame_id) == ("sim_odom", "sim_base_link")
+    assert len(tf) == len(odom)

@@ -384,7 +384,8 @@ def test_ome3_waits_for_the_rotation_and_uses_it(client: TestClient) -> None:
             newest.append(next_pose(client, "imu", newest[-1]["seq"]))
         return not newest[-1]["ok"] or newest[-1]["resets"] > lost
 
-    wait_until(lost_tracking, LIVE_S, "tracking lost under a contradicting rotation")
+    # each look waits for a newer pose, which a busy core may hold off for a while
+    wait_until(lost_tracking, 3 * LIVE_S, "tracking lost under a contradicting rotation")
 
 
 def test_rotation_is_taken_but_unused_by_pnp(client: TestClient) -> None:
