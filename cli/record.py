@@ -104,7 +104,7 @@ def record(
         },
     )
     try:
-        sink._open(time.time_ns())  # the file is made (or refused) before the rig starts
+        sink.open(time.time_ns())  # the file is made (or refused) before the rig starts
     except RecordingError as exc:
         raise fail(str(exc)) from None
     managed = ManagedRig(cfg, time.time_ns() - time.monotonic_ns())
@@ -123,7 +123,6 @@ def record(
         if not runner.close(DRAIN_S):  # what is queued written, the file closed whole
             problem = problem or f"the recorder did not finish writing within {DRAIN_S:.0f} s"
     books = {**sink.books(), "rig": cfg.name, "path": str(out), "topics": chosen}
-    books["dropped"] = runner.dropped
     if as_json:
         print_json(books)
     else:

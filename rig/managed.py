@@ -1036,13 +1036,8 @@ class ManagedRig:
         return sink.books() if sink is not None else None
 
     def recording_status(self) -> dict[str, Any] | None:
-        sink, runner = self.recording, self._recording_runner
-        if sink is None:
-            return None
-        books = sink.books()
-        if runner is not None:
-            books["dropped"] = runner.dropped
-        return books
+        """The recording's books (its runner's drops among them), or None."""
+        return self.recording.books() if self.recording is not None else None
 
     def _detach_recording(self) -> SinkRunner | None:
         """No more results to the recording; its runner, for the caller to close."""

@@ -229,17 +229,10 @@ def confine_files(
                     # what was checked; udev's links (/dev/serial/by-id/...) stay as given
                     _set(named, str(node), changed)
                 continue
-        resolved = (given if given.is_absolute() else real_root / given).resolve()
-        if not resolved.is_relative_to(real_root):
+        resolved = _inside(given, real_root)
+        if resolved is None:
             where = "a device under /dev or " if named.device else ""
-            problems.append(
-                Problem(
-                    field,
-                    f"must name {where}a file inside the service's data folder "
-                    "(service.data_dir, else the config file's folder; a relative path, "
-                    f"without '..' or a symlink leading out of it), got {named.value!r}",
-                )
-            )
+            problems.append(Problem(field, _outside(where, named.value)))
             continue
         _set(named, str(resolved), changed)
     return problems, changed
@@ -251,16 +244,24 @@ def confine_path(text: str, root: Path, field: str) -> tuple[Path | None, Proble
     if "\x00" in text or not text:
         return None, Problem(field, f"must be a path without NUL bytes, got {text!r}")
     real_root = root.resolve()
-    given = Path(text)
-    resolved = (given if given.is_absolute() else real_root / given).resolve()
-    if not resolved.is_relative_to(real_root) or resolved == real_root:
-        return None, Problem(
-            field,
-            "must name a file inside the service's data folder (service.data_dir, else "
-            "the config file's folder; a relative path, without '..' or a symlink leading "
-            f"out of it), got {text!r}",
-        )
+    resolved = _inside(Path(text), real_root)
+    if resolved is None or resolved == real_root:
+        return None, Problem(field, _outside("", text))
     return resolved, None
+
+
+def _inside(given: Path, real_root: Path) -> Path | None:
+    """``given`` resolved (relative to ``real_root``), if it lies inside it."""
+    resolved = (given if given.is_absolute() else real_root / given).resolve()
+    return resolved if resolved.is_relative_to(real_root) else None
+
+
+def _outside(where: str, value: str) -> str:
+    return (
+        f"must name {where}a file inside the service's data folder (service.data_dir, "
+        "else the config file's folder; a relative path, without '..' or a symlink "
+        f"leading out of it), got {value!r}"
+    )
 
 
 #: folders under /dev where anyone may create ordinary files and links

@@ -351,6 +351,12 @@ class McapSink:
             name = str(p.with_name(f"{p.stem}-{self._index:03d}{p.suffix}"))
         return Path(name)
 
+    def open(self, stamp_ns: int) -> McapFile:
+        """The current file, made now if there is none (the first pair makes it
+        otherwise): a caller that wants the file refused before the rig runs
+        calls this; :class:`RecordingError` says why it cannot be written."""
+        return self._open(stamp_ns)
+
     def _open(self, stamp_ns: int) -> McapFile:
         if self._file is not None:
             return self._file

@@ -101,7 +101,7 @@ def start_recording(
     except ValueError as exc:  # a placeholder it does not know
         raise refuse(422, [Problem("path", str(exc).removeprefix("path: "))]) from None
     try:
-        sink._open(time.time_ns())  # the file made (or refused) now, not at the first pair
+        sink.open(time.time_ns())  # the file made (or refused) now, not at the first pair
     except RecordingError as exc:
         raise refuse(409, [Problem("path", str(exc))]) from None
     try:
