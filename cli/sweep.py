@@ -15,6 +15,7 @@ import io
 import itertools
 import json
 import math
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any
@@ -263,6 +264,51 @@ def _live_source(
     return SweepSource(f"rig {rig} at {url} (pairs {seqs})", calibration, capture, roi=region)
 
 
+def _recording_source(
+    path: Path, calib: Path | None, count: int, roi: str | None
+) -> tuple[SweepSource, dict[str, Any] | None]:
+    """``count`` pairs of a recording, spread over it, and the matcher it was
+    recorded with (None where it kept no settings)."""
+    from rigsync.drivers.replay import expand, inspect, recorded, side_by_side
+
+    try:
+        found = inspect(expand(str(path)))
+        stamps = [item[1] for item in recorded(found) if not isinstance(item, dict)]
+    except ValueError as exc:
+        raise fail(f"--recording {exc}") from None
+    picked = {stamps[round(i)] for i in np.linspace(0, len(stamps) - 1, min(count, len(stamps)))}
+    views: list[tuple[int, np.ndarray]] = []
+    for item in recorded(found):
+        if not isinstance(item, dict) and item[1] in picked:
+            views.append((item[0], side_by_side(item[2], item[3])))
+    size = found.image_size
+    if calib is not None:
+        calibration = calibration_or_fail(calib, size)
+    elif found.calibration_yaml is not None:
+        with tempfile.TemporaryDirectory() as folder:
+            attached = Path(folder) / "calibration.yaml"
+            attached.write_bytes(found.calibration_yaml)
+            calibration = calibration_or_fail(attached, size, "--recording's calibration:")
+    else:
+        raise fail(f"--recording {path}: no calibration attached; give --calib")
+    settings = found.settings or {}
+    recorded_roi = settings.get("roi")
+    region = _roi(roi, "full") if roi is not None or recorded_roi is None else tuple(recorded_roi)
+    cycle = itertools.cycle(image for _, image in views)
+    half = size[0]
+
+    def capture() -> tuple[np.ndarray, np.ndarray]:
+        both = next(cycle)
+        return both[:, :half], both[:, half:]
+
+    seqs = ", ".join(str(seq) for seq, _ in views)
+    name = f"recording {path.name} of rig {found.rig} (pairs {seqs})"
+    matcher = settings.get("matcher")
+    return SweepSource(name, calibration, capture, roi=region), (
+        dict(matcher) if isinstance(matcher, dict) else None
+    )
+
+
 def make_client(url: str, headers: dict[str, str]) -> httpx.Client:
     """The HTTP client of a live sweep (a function, so a caller can point it elsewhere)."""
     return httpx.Client(base_url=url, headers=headers)
@@ -467,8 +513,20 @@ def sweep_command(
             envvar="RIGSYNC_TOKEN", help="Bearer token of --url, where reading is closed."
         ),
     ] = None,
+    recording: Annotated[
+        Path | None,
+        typer.Option(
+            help="An MCAP recording (rigsync record): sweep over its pairs, with its "
+            "calibration (unless --calib), matcher (unless --defaults) and ROI (unless --roi)."
+        ),
+    ] = None,
     pairs: Annotated[
-        int, typer.Option(help="With --url: live pairs fetched, then cycled through.", min=1)
+        int,
+        typer.Option(
+            help="With --url: live pairs fetched, then cycled through; with --recording: "
+            "pairs taken, spread over the whole recording.",
+            min=1,
+        ),
     ] = 5,
     wait_s: Annotated[
         float,
@@ -523,7 +581,12 @@ def sweep_command(
     """Time and score every combination of --param values: sweep.json, sweep.csv,
     a table, and plots of time per stage, quality and disparity against distance."""
     files = (calib, left, right)
-    if url is not None:
+    if recording is not None:
+        if url is not None or rig is not None:
+            raise fail("--recording: the pairs come from the recording, not from --url/--rig")
+        if left is not None or right is not None or truth is not None or mask is not None:
+            raise fail("--recording: the pairs come from the recording, not --left/--right/--truth")
+    elif url is not None:
         if rig is None or calib is None:
             raise fail("--url: give the live rig's --rig and its --calib")
         if left is not None or right is not None or truth is not None:
@@ -532,7 +595,10 @@ def sweep_command(
         if rig is not None and any(f is not None for f in files):
             raise fail("--rig sim and --calib/--left/--right: give one source, not both")
         if rig is None and not all(f is not None for f in files):
-            raise fail("give --rig sim, or all of --calib, --left and --right (or --url and --rig)")
+            raise fail(
+                "give --rig sim, --recording, or all of --calib, --left and --right "
+                "(or --url and --rig)"
+            )
         if rig is not None and rig != "sim":
             raise fail(f"--rig {rig!r}: expected 'sim' (the built-in scene), or --url of a service")
     if truth_kind not in ("disparity", "depth"):
@@ -565,7 +631,16 @@ def sweep_command(
             raise fail(f"--reference {exc}") from None
     if right_gain != 1.0 and (url is not None or rig != "sim"):
         raise fail("--right-gain: only for --rig sim (the built-in scene)")
-    if url is not None:
+    if recording is not None:
+        source, recorded_matcher = _recording_source(recording, calib, pairs, roi)
+        if defaults is None and recorded_matcher is not None:
+            base = recorded_matcher
+            try:
+                for combo in combinations(grid):
+                    matcher_for(base, combo)
+            except ValueError as exc:
+                raise fail(str(exc)) from None
+    elif url is not None:
         assert rig is not None and calib is not None
         source = _live_source(url, rig, calib, token, pairs, wait_s, roi)
     elif rig == "sim":

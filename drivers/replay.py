@@ -26,6 +26,7 @@ import os
 import tempfile
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from functools import cache
@@ -47,6 +48,7 @@ from .config import RigFields, Views
 from .families import CalibrationSource, RigParts
 
 IMAGE_TOPICS = ("left/image_raw", "right/image_raw")
+SETTINGS_TOPIC = "rigsync/settings"
 
 
 class EndOfRecording(DeviceDisconnected):
@@ -167,6 +169,38 @@ def _image(cdr: bytes) -> np.ndarray:
     )
 
 
+def side_by_side(left: bytes, right: bytes) -> np.ndarray:
+    """Both recorded views of a pair (sensor_msgs/Image CDR) as one image."""
+    return np.hstack([_image(left), _image(right)])
+
+
+def recorded(
+    recording: Recording, *, settings: bool = False
+) -> Iterator[tuple[int, int, bytes, bytes] | dict[str, Any]]:
+    """Every recorded pair, in the order of the files and their stamps, as
+    (seq, stamp_ns, left CDR, right CDR): the two views of one stamp; with
+    ``settings``, also each recorded settings document where it was logged."""
+    from mcap.reader import make_reader
+
+    images = [f"/{recording.rig}/{t}" for t in IMAGE_TOPICS]
+    topics = [*images, f"/{recording.rig}/{SETTINGS_TOPIC}"] if settings else images
+    for path in recording.files:
+        with path.open("rb") as f:
+            held: dict[int, dict[str, tuple[int, bytes]]] = {}  # stamp: the views come so far
+            for _s, channel, message in make_reader(f).iter_messages(topics=topics):
+                if channel.topic not in images:
+                    yield json.loads(_string(message.data))
+                    continue
+                slot = held.setdefault(message.log_time, {})
+                slot[channel.topic] = (message.sequence, bytes(message.data))
+                if len(slot) < 2:
+                    continue
+                stamp = message.log_time
+                (seq, left), (_, right) = slot[images[0]], slot[images[1]]
+                held = {k: v for k, v in held.items() if k > stamp}  # a lone view before: lost
+                yield seq, stamp, left, right
+
+
 def _absolute(file: Any, base: Path) -> Any:
     def one(name: Any) -> Any:
         return name if not isinstance(name, str) or os.path.isabs(name) else str(base / name)
@@ -208,6 +242,8 @@ class ReplayFields(RigFields):
     start_s: float = Field(default=0.0, ge=0.0)
     end_s: float | None = Field(default=None, gt=0.0)
     cameras: ReplayCameras | None = None  # from the recording
+    # the blocks that follow the recording's changes: those the config leaves to it
+    follow_recording: tuple[Literal["matcher", "roi", "scan"], ...] = ()
 
     CAMERA_SETTINGS: ClassVar[tuple[str, ...]] = ()
 
@@ -233,11 +269,15 @@ class ReplayFields(RigFields):
         w, h = recording.image_size
         out.setdefault("cameras", {"width": w, "height": h})
         recorded = recording.settings or {}
+        follows = []
         for block in ("matcher", "scan"):
             if block not in out and isinstance(recorded.get(block), Mapping):
                 out[block] = dict(recorded[block])
+                follows.append(block)
         if "roi" not in out and recorded.get("roi") is not None:
             out["roi"] = tuple(recorded["roi"])  # strict validation takes a tuple as one
+            follows.append("roi")
+        out.setdefault("follow_recording", tuple(follows))
         return out
 
     @field_validator("file")
@@ -273,8 +313,13 @@ class ReplayCamera(CameraBase):
         self.loop = loop
         self.start_ns = int(start_s * 1e9)
         self.end_ns = int(end_s * 1e9) if end_s is not None else None
-        self._pairs: Iterator[tuple[int, int, np.ndarray]] | None = None
-        self._pending: tuple[int, int, np.ndarray] | None = None  # read, not yet due
+        self._pairs: Iterator[tuple[int, int, np.ndarray, dict[str, Any] | None]] | None = None
+        self._pending: tuple[int, int, np.ndarray, dict[str, Any] | None] | None = None  # not due
+        self._rewind = threading.Event()
+        self._pass: tuple[int, int, int, int, int] | None = None  # recorded first, last, count
+        self._offsets = (0, 0)  # of the seq and stamp of the pass being played
+        self._changes: deque[tuple[int, dict[str, Any]]] = deque()  # (from seq, settings)
+        self._changes_lock = threading.Lock()
         self._ended = False
         self._t0: tuple[int, int] | None = None  # (first stamp played, monotonic then)
         self._published = threading.Condition()
@@ -305,67 +350,95 @@ class ReplayCamera(CameraBase):
             self._published.notify_all()
 
     # -- pairs -------------------------------------------------------------------------
-    def _iterate(self) -> Iterator[tuple[int, int, np.ndarray]]:
-        """(seq, stamp_ns, side-by-side image) of every recorded pair, in order,
-        looping with the numbers and stamps running on."""
-        from mcap.reader import make_reader
-
-        rig = self.recording.rig
-        topics = [f"/{rig}/{t}" for t in IMAGE_TOPICS]
-        seq_offset = stamp_offset = 0
+    def _iterate(self) -> Iterator[tuple[int, int, np.ndarray, dict[str, Any] | None]]:
+        """(seq, stamp_ns, side-by-side image, the settings recorded since the
+        pair before or None) of every recorded pair, in order; a pass after
+        the first (a loop, a rewind, a reopen) has its numbers and stamps
+        running on from the last pass's."""
         while True:
-            first = last_seq = last_stamp = played = None
-            past_end = False
-            for path in self.recording.files:
-                if past_end:
+            self._next_pass()
+            seq_offset, stamp_offset = self._offsets
+            first = due = None
+            rewound = False
+            for item in recorded(self.recording, settings=True):
+                if self._rewind.is_set():
+                    rewound = True
                     break
-                with path.open("rb") as f:
-                    reader = make_reader(f)
-                    held: dict[int, dict[str, tuple[int, bytes]]] = {}
-                    for _s, channel, message in reader.iter_messages(topics=topics):
-                        side = "left" if channel.topic == topics[0] else "right"
-                        slot = held.setdefault(message.log_time, {})
-                        slot[side] = (message.sequence, bytes(message.data))
-                        if len(slot) < 2:
-                            continue
-                        del held[message.log_time]
-                        stamp = message.log_time
-                        if first is None:
-                            first = stamp
-                        if stamp - first < self.start_ns:
-                            continue
-                        if self.end_ns is not None and stamp - first > self.end_ns:
-                            past_end = True
-                            break
-                        seq = slot["left"][0]
-                        image = np.hstack([_image(slot["left"][1]), _image(slot["right"][1])])
-                        if played is None:
-                            played = (seq, stamp, 0)
-                        played = (played[0], played[1], played[2] + 1)
-                        last_seq, last_stamp = seq, stamp
-                        yield seq + seq_offset, stamp + stamp_offset, image
-                        held = {k: v for k, v in held.items() if k > stamp}
-            if not self.loop or played is None or last_seq is None or last_stamp is None:
+                if isinstance(item, dict):
+                    due = item  # the newest before a pair wins
+                    continue
+                seq, stamp, left, right = item
+                if first is None:
+                    first = stamp
+                if stamp - first < self.start_ns:
+                    continue
+                if self.end_ns is not None and stamp - first > self.end_ns:
+                    break
+                self._played(seq, stamp)
+                yield seq + seq_offset, stamp + stamp_offset, side_by_side(left, right), due
+                due = None
+            if rewound:
+                continue
+            if not self.loop or self._pass is None:
                 return
             self.loops += 1
-            # the next pass follows one mean pair period after this one's last pair
-            first_seq, first_stamp, count = played
-            period = (last_stamp - first_stamp) // max(1, count - 1) if count > 1 else 10**8
-            seq_offset += last_seq - first_seq + 1
-            stamp_offset += last_stamp - first_stamp + period
+
+    def _played(self, seq: int, stamp: int) -> None:
+        if self._pass is None:
+            self._pass = (seq, stamp, seq, stamp, 1)
+        else:
+            first_seq, first_stamp, _, _, count = self._pass
+            self._pass = (first_seq, first_stamp, seq, stamp, count + 1)
+
+    def _next_pass(self) -> None:
+        """Start a pass: the rewind asked for is done, and the numbers and
+        stamps follow the pass before's (its last pair's, one mean pair period
+        on)."""
+        self._rewind.clear()
+        if self._pass is None:
+            return
+        first_seq, first_stamp, last_seq, last_stamp, count = self._pass
+        period = (last_stamp - first_stamp) // (count - 1) if count > 1 else 10**8
+        seq_offset, stamp_offset = self._offsets
+        self._offsets = (
+            seq_offset + last_seq - first_seq + 1,
+            stamp_offset + last_stamp - first_stamp + period,
+        )
+        self._pass = None
+
+    def rewind(self) -> None:
+        """Play the recording again from ``start_s`` (the numbers and stamps
+        running on), also after it ended: new settings on the same pairs."""
+        self._rewind.set()
+        self._ended = False
+
+    def settings_due(self, seq: int) -> dict[str, Any] | None:
+        """The newest settings recorded before pair ``seq`` that are not yet
+        taken (the rig applies them from that pair on), or None."""
+        with self._changes_lock:
+            due = None
+            while self._changes and self._changes[0][0] <= seq:
+                due = self._changes.popleft()[1]
+            return due
 
     def _read(self, timeout: float) -> Frame:
         if self._pairs is None or self._ended:
             raise EndOfRecording(self.name, "end of the recording (loop: false)")
+        if self._rewind.is_set():
+            self._pending = None  # of the pass being left
         if self.rate == 0.0 and self._pending is None:
             self._wait_for_the_rig(timeout)
         if self._pending is None:
             try:
                 self._pending = next(self._pairs)
             except StopIteration:
-                self._ended = True
-                raise EndOfRecording(self.name, "end of the recording (loop: false)") from None
-        seq, stamp, image = self._pending
+                if self._rewind.is_set():  # rewound as it ended: a new pass
+                    self._pairs = self._iterate()
+                    self._pending = next(self._pairs, None)
+                if self._pending is None:
+                    self._ended = True
+                    raise EndOfRecording(self.name, "end of the recording (loop: false)") from None
+        seq, stamp, image, settings = self._pending
         if self.rate > 0.0:
             now = time.monotonic_ns()
             if self._t0 is None:
@@ -379,6 +452,9 @@ class ReplayCamera(CameraBase):
             if due > now:
                 time.sleep((due - now) / 1e9)
         self._pending = None
+        if settings is not None:
+            with self._changes_lock:
+                self._changes.append((seq, settings))
         with self._published:
             self._handed += 1
         return Frame(image, time.monotonic_ns(), self.name, stamp, seq, seq)

@@ -94,6 +94,34 @@ class SettingRefused(Exception):
         super().__init__(f"{field}: {message}")
 
 
+PROCESSING = ("matcher", "roi", "scan")  # the blocks a recording's settings carry to a replay
+
+
+def processing_settings(cfg: _RigBase) -> dict[str, Any]:
+    """The matcher, ROI and scan of ``cfg``, as the settings a recording keeps."""
+    return {
+        "matcher": cfg.matcher.model_dump(mode="json"),
+        "roi": list(cfg.roi) if cfg.roi is not None else None,
+        "scan": cfg.scan.model_dump(mode="json"),
+    }
+
+
+def processing_blocks(settings: dict[str, Any]) -> dict[str, Any]:
+    """The matcher, ROI and scan of recorded settings."""
+    return {block: settings.get(block) for block in PROCESSING}
+
+
+def with_processing(cfg: _RigBase, blocks: dict[str, Any]) -> _RigBase:
+    """``cfg`` with recorded matcher, ROI or scan blocks, each checked."""
+    update: dict[str, Any] = {}
+    for block in ("matcher", "scan"):
+        if block in blocks:
+            update[block] = type(getattr(cfg, block)).model_validate(blocks[block])
+    if "roi" in blocks:
+        update["roi"] = tuple(blocks["roi"]) if blocks["roi"] is not None else None
+    return cfg.model_copy(update=update)
+
+
 class ManagedRig:
     LATENCY_WINDOW = 512
     RECTIFICATION_CHECK_S = 10.0
@@ -122,7 +150,9 @@ class ManagedRig:
         self.runtime: RigRuntime[Result] | None = None
         self.pipeline: Pipeline | PanoramicPipeline | None = None
         self.calibration: StereoCalibration | None = None
-        self._calibration_gen = 0
+        self._calibration_gen = 0  # of the matcher, ROI, scan and calibration in force
+        self._published_gen = 0  # of the settings the sinks were last given
+        self._gen_of: dict[int, int] = {}  # pair seq: the generation it was processed with
         self._wall_offset_ns = wall_offset_ns
         self._store = LatestStore()  # what the HTTP routes read
         #: the service's own sinks (attach()), kept over stops; the config's
@@ -164,6 +194,9 @@ class ManagedRig:
         self.calibration_views: list[Any] = []
         self._recorded_stamps = False
         self._paced: list[Callable[[StereoPair], None]] = []
+        # a replay's source (settings_due, rewind) and the settings last recorded
+        self._replay: Any = None
+        self._as_recorded: dict[str, Any] = {}
         #: the recording asked for over HTTP (an McapSink) and its runner, or None
         self.recording: Any = None
         self._recording_runner: SinkRunner | None = None
@@ -236,6 +269,12 @@ class ManagedRig:
             for source in parts.sources.values()
             if callable(hook := getattr(source, "on_published", None))
         ]
+        self._replay = next(
+            (s for s in parts.sources.values() if callable(getattr(s, "settings_due", None))),
+            None,
+        )
+        if self._replay is not None:
+            self._as_recorded = processing_blocks(self._replay.recording.settings or {})
         self._panoramic = panoramic
         self._curve = curve
         self._adaptive = None
@@ -271,6 +310,9 @@ class ManagedRig:
             ],
         )
         self._offer_settings()
+        # the sinks get the settings again with the first pair: the cameras' own
+        # values (the config's until they are open) and who the devices are
+        self._published_gen = -1
         self.runtime.start()
         self._started = True
         if any(r.takes("write_health") for r in (*self._attached, *self.sinks)):
@@ -366,14 +408,43 @@ class ManagedRig:
         pair on, as :meth:`set_calibration` does for maps: each worker builds
         a new pipeline before its next pair, the rig keeps running."""
         with self._manage_lock:
-            self.config = config
-            if self.runtime is None or not self._started:
-                return
-            with self._threads_lock:
-                self._calibration_gen += 1
-            old, self.pipeline = self.pipeline, self._new_pipeline()
-            if old is not None:
-                old.close()
+            self._use_processing(config)
+
+    def _use_processing(self, config: _RigBase) -> None:
+        self.config = config
+        if self.runtime is None or not self._started:
+            return
+        with self._threads_lock:
+            self._calibration_gen += 1
+        old, self.pipeline = self.pipeline, self._new_pipeline()
+        if old is not None:
+            old.close()
+
+    def _follow_the_recording(self, seq: int) -> None:
+        """A replay's settings changed where the recording's did, before pair
+        ``seq``: a block the config left to the recording follows, unless it
+        was changed over HTTP since (then it stays as it is)."""
+        doc = self._replay.settings_due(seq)
+        if doc is None:
+            return
+        recorded, before = processing_blocks(doc), self._as_recorded
+        self._as_recorded = recorded
+        mine = processing_settings(self.config)
+        follows = getattr(self.config, "follow_recording", PROCESSING)
+        changed = {
+            block: value
+            for block, value in recorded.items()
+            if block in follows and value != before.get(block) and mine[block] == before.get(block)
+        }
+        if not changed:
+            return
+        try:
+            new = with_processing(self.config, changed)
+        except ValueError as exc:
+            log.warning("rig %s: recorded settings not applied: %s", self.name, exc)
+            return
+        log.info("rig %s: the recording's %s from pair %d on", self.name, sorted(changed), seq)
+        self._use_processing(new)  # the sinks get them with this pair (_publish)
 
     def set_obstacles(self, config: _RigBase) -> None:
         """Use ``config``'s ``obstacles:`` block from the next pair on: the
@@ -419,6 +490,10 @@ class ManagedRig:
             self.set_odometry(config)
         elif block in ("matcher", "roi", "scan"):
             self.set_processing(config)
+            if self._replay is not None:  # tuning offline: the same pairs, again
+                self._replay.rewind()
+            if self._started:
+                return  # the sinks get them with the first pair processed with them
         else:
             raise ValueError(
                 f"block: expected matcher, roi, scan, obstacles or odometry, got {block!r}"
@@ -439,6 +514,20 @@ class ManagedRig:
         if runtime is None or not self._started:
             return {}
         return dict(runtime.cameras)
+
+    def devices(self) -> dict[str, dict[str, Any]]:
+        """Each camera's identity as it reports it (driver, model, serial), and
+        the trigger's name: what a recording keeps of which devices made it
+        (empty while stopped)."""
+        out: dict[str, dict[str, Any]] = {}
+        for side, cam in self.cameras().items():
+            info = cam.info()
+            out[side] = {"name": info.name, "driver": info.driver, "model": info.model}
+            out[side]["serial"] = info.serial
+        trig = self.trigger
+        if trig is not None:
+            out["trigger"] = {"name": trig.inner.name, "driver": type(trig.inner).__name__}
+        return out
 
     def camera_settings(self) -> dict[str, dict[str, Any]]:
         """Each camera's exposure, gain, auto gain and frame rate as the camera
@@ -859,7 +948,7 @@ class ManagedRig:
                 self._calibration_gen += 1
             if self.runtime is None or not self._started:
                 return  # the next start builds its pipelines with it
-            self._offer_settings()
+            # the sinks get the settings with the first pair rectified by it (_publish)
             old, self.pipeline = self.pipeline, self._make_pipeline()
             if old is not None:
                 old.close()
@@ -868,6 +957,8 @@ class ManagedRig:
     def _compute(self, pair: StereoPair) -> Result:
         """Runs on any worker: each worker thread has its own pipeline, since an
         OpenCV matcher keeps scratch buffers and must not be shared."""
+        if self._replay is not None:
+            self._follow_the_recording(pair.seq)
         local = self._local
         pipeline = getattr(local, "pipeline", None)
         if pipeline is None or local.gen != self._calibration_gen:
@@ -876,6 +967,7 @@ class ManagedRig:
             local.gen = self._calibration_gen
             pipeline = local.pipeline = self._make_pipeline()
             self._closers.append(pipeline.close)
+        self._gen_of[pair.seq] = local.gen
         stamp = pair.stamp_ns + self._wall_offset_ns
         if self._recorded_stamps and pair.left.device_ts_ns is not None:
             stamp = pair.left.device_ts_ns  # a replay: the stamp it was recorded with
@@ -897,6 +989,7 @@ class ManagedRig:
         for stage, ms in result.timings_ms.items():
             self._stage_ms.setdefault(stage, deque(maxlen=self.LATENCY_WINDOW)).append(ms)
         self._result_times.append(self.clock.monotonic())
+        self._settings_with(pair.seq, result.stamp_ns)
         for runner in (*self._attached, *self.sinks):
             runner.offer("write", latest)
         odometry = self.odometry
@@ -922,8 +1015,9 @@ class ManagedRig:
         for runner in (*self._attached, *self.sinks, *self._obstacle_sinks):
             runner.offer(method, payload)
 
-    def _offer_settings(self) -> None:
-        """The settings in force, to the sinks that take them."""
+    def _offer_settings(self, at_ns: int | None = None) -> None:
+        """The settings in force (since ``at_ns``, by default now), to the sinks
+        that take them."""
         if not any(r.takes("write_settings") for r in (*self._attached, *self.sinks)):
             return
         try:
@@ -931,7 +1025,22 @@ class ManagedRig:
         except DeviceError as exc:  # a camera that went away: its settings come with the next
             log.warning("rig %s: settings not read for the sinks: %s", self.name, exc)
             return
+        if at_ns is not None:
+            settings["at_ns"] = at_ns
         self._offer("write_settings", settings)
+
+    def _settings_with(self, seq: int, stamp_ns: int) -> None:
+        """Pair ``seq`` is being published: if it is the first processed with
+        new matcher, ROI, scan or calibration, the sinks get the new settings
+        first, in force from just before its stamp (a recording's replay then
+        applies them from the same pair)."""
+        gen = self._gen_of.pop(seq, None)
+        if len(self._gen_of) > 16:  # pairs that failed or were dropped after matching
+            for old in [s for s in self._gen_of if s < seq]:
+                self._gen_of.pop(old, None)
+        if gen is not None and gen > self._published_gen:
+            self._published_gen = gen
+            self._offer_settings(at_ns=stamp_ns - 1)
 
     def settings(self) -> dict[str, Any]:
         """The settings in force: cameras, trigger, matcher, ROI, scan and the
@@ -942,10 +1051,9 @@ class ManagedRig:
             "kind": cfg.kind,
             "at_ns": time.time_ns(),
             "cameras": self.camera_settings(),
+            "devices": self.devices(),
             "trigger": self.trigger_settings(),
-            "matcher": cfg.matcher.model_dump(mode="json"),
-            "roi": list(cfg.roi) if cfg.roi is not None else None,
-            "scan": cfg.scan.model_dump(mode="json"),
+            **processing_settings(cfg),
             "calibration": self.calibration_source(),
         }
 

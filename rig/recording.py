@@ -199,7 +199,12 @@ class McapSink:
     ``max_pairs`` / ``max_seconds``: the recording stops (state ``stopped``)
     after that many pairs, or once a pair's stamp is that many seconds past
     the first one's (``rigsync record``'s ``--pairs`` and ``--seconds``), so
-    its length is the rig's time, not the recorder's."""
+    its length is the rig's time, not the recorder's.
+
+    An existing file is never overwritten unless ``overwrite``: it is an
+    error (:class:`RecordingError`), or with ``next_free`` (the config's
+    always-on sink, which a rig restart must not stop) the name gets ``.1``,
+    ``.2``, ... before its suffix."""
 
     def __init__(
         self,
@@ -210,6 +215,7 @@ class McapSink:
         compression: str = "zstd",
         split_mb: float | None = None,
         overwrite: bool = False,
+        next_free: bool = False,
         chunk_bytes: int = CHUNK_BYTES,
         metadata: Mapping[str, Mapping[str, Any]] | None = None,
         max_pairs: int | None = None,
@@ -228,6 +234,7 @@ class McapSink:
         self.compression = compression
         self.split_bytes = int(split_mb * 1024 * 1024) if split_mb else None
         self.overwrite = overwrite
+        self.next_free = next_free
         self.chunk_bytes = chunk_bytes
         self.extra_metadata = {k: dict(v) for k, v in (metadata or {}).items()}
         self.clock = clock
@@ -287,7 +294,11 @@ class McapSink:
         if self._file is None or self.state != "recording":
             return
         with self._guard():
-            self._file.write(self.mapping.settings_message(settings, self.clock()))
+            # logged at the time they came in force (a matcher change: just before the
+            # first pair matched with it), so that a replay applies them from that pair on
+            at = settings.get("at_ns")
+            stamp = at if isinstance(at, int) and not isinstance(at, bool) else self.clock()
+            self._file.write(self.mapping.settings_message(settings, stamp))
 
     def write_odometry(self, pose: Any) -> None:
         if self._file is None or self.state != "recording":
@@ -361,6 +372,11 @@ class McapSink:
         if self._file is not None:
             return self._file
         path = self._path(stamp_ns)
+        if self.next_free and not self.overwrite:
+            taken, n = path, 0
+            while path.exists():  # an earlier run's: kept, the next name used
+                n += 1
+                path = taken.with_name(f"{taken.stem}.{n}{taken.suffix}")
         f = McapFile(
             path,
             compression=self.compression,
@@ -402,8 +418,17 @@ class McapSink:
     def _close_file(self) -> None:
         f, self._file = self._file, None
         if f is not None:
+            self._write_devices(f)
             f.close()
             self.bytes_done += f.path.stat().st_size if f.path.exists() else 0
+
+    def _write_devices(self, f: McapFile) -> None:
+        """Which devices made the file (driver, model, serial), one metadata
+        record each, as the rig last reported them: at the end of the file,
+        since cameras say who they are only once they are open."""
+        devices = (self._settings or {}).get("devices") or {}
+        for device, identity in devices.items():
+            f.metadata(f"device.{device}", {k: "" if v is None else v for k, v in identity.items()})
 
     def _fail(self, exc: BaseException) -> None:
         where = self._file.path if self._file is not None else self.template
@@ -467,4 +492,5 @@ def mcap_sink(rig: str, options: dict[str, Any]) -> McapSink:
         compression=str(options.get("compression", "zstd")),
         split_mb=options.get("split_mb"),
         overwrite=bool(options.get("overwrite", False)),
+        next_free=True,  # always on: a restart must not stop on the last run's file
     )

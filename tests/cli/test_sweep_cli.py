@@ -199,7 +199,7 @@ def test_sweep_on_files_uses_the_given_truth(tmp_path: Path) -> None:
         (["--rig", "sim", "--param", "blocksize=5"], "'blocksize' is no matcher key"),
         (["--rig", "sim", "--param", "block_size=4,5"], "block_size=4: block_size: must be odd"),
         (["--rig", "ueye", "--param", "block_size=5"], "--rig 'ueye': expected 'sim'"),
-        (["--param", "block_size=5"], "give --rig sim, or all of --calib, --left and --right"),
+        (["--param", "block_size=5"], "give --rig sim, --recording, or all of --calib, --left and"),
         (
             ["--rig", "sim", "--calib", "c.yaml", "--param", "block_size=5"],
             "give one source, not both",
@@ -341,3 +341,75 @@ def test_the_live_wait_limit_is_the_services() -> None:
     from rigsync.server.routes.deps import WAIT_MAX_S
 
     assert LIVE_WAIT_MAX_S == WAIT_MAX_S
+
+
+def test_sweep_over_a_recordings_pairs(tmp_path: Path) -> None:
+    """--recording: pairs spread over an MCAP recording (rigsync record of the
+    small sim rig), swept with the calibration, matcher and ROI it was
+    recorded with."""
+    import subprocess
+    import sys
+
+    import mcap.reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    cfg = tmp_path / "rigs.yaml"
+    cfg.write_text(
+        "rigs:\n  - kind: sim\n    name: sim\n"
+        f"    cameras: {{width: {W}, height: {H}}}\n"
+        '    trigger: {port: "sim://", rate_hz: 10.0}\n    sim: {supersample: 1}\n'
+    )
+    flight = tmp_path / "flight.mcap"
+    record = [sys.executable, "-m", "rigsync.cli.main", "record", "--config", str(cfg)]
+    done = subprocess.run(
+        [*record, "--pairs", "7", "-o", str(flight)], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    with flight.open("rb") as f:  # read with Foxglove's reader and decoder
+        reader = mcap.reader.make_reader(f, decoder_factories=[DecoderFactory()])
+        messages = list(reader.iter_decoded_messages())
+    seqs = [m.sequence for _, c, m, _ in messages if c.topic == "/sim/left/image_raw"]
+    recorded = next(json.loads(d.data) for _, c, _, d in messages if c.topic.endswith("/settings"))
+    ref = tmp_path / "ref.csv"
+    ref.write_text(f"u,v,distance_m,w,h\n{W // 2},{H // 2},4.0,9,9\n")
+    out = tmp_path / "swept"
+    res = runner.invoke(
+        APP,
+        [
+            *("sweep", "--recording", str(flight), "--pairs", "3"),
+            *("--param", "block_size=5,9", "--reference", str(ref)),
+            *("--repeat", "1", "--quiet", "--out", str(out)),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    doc = json.loads((out / "sweep.json").read_text())
+    swept = [int(s) for s in doc["source"].split("(pairs ")[1].rstrip(")").split(", ")]
+    # three recorded pairs, the first and the last among them
+    assert len(swept) == 3 and swept[0] == seqs[0] and swept[-1] == seqs[-1]
+    assert set(swept) <= set(seqs)
+    assert doc["image_size"] == [W, H]
+    # what the rig was recorded with: its matcher under the grid, its ROI
+    assert doc["base_matcher"] == recorded["matcher"] and doc["roi"] == recorded["roi"]
+    assert [run["params"]["block_size"] for run in doc["runs"]] == [5, 9]
+    for run in doc["runs"]:
+        assert run["metrics"]["valid_fraction"] > 0.3
+        assert run["references"][0]["depth_m"] == pytest.approx(4.0, rel=0.05)
+    # one source at a time, and a file that is no recording is named
+    both = runner.invoke(
+        APP,
+        [
+            *("sweep", "--recording", str(flight), "--rig", "sim", "--param", "block_size=5"),
+            *("--out", str(tmp_path / "b")),
+        ],
+    )
+    assert both.exit_code == 2 and "--recording: the pairs come from the recording" in both.output
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file")
+    bad = runner.invoke(
+        APP,
+        [
+            *("sweep", "--recording", str(junk), "--param", "block_size=5"),
+            *("--out", str(tmp_path / "j")),
+        ],
+    )
+    assert bad.exit_code == 2 and "is not a readable MCAP recording" in bad.output

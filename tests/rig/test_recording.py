@@ -102,6 +102,12 @@ def test_record_writes_ros2_messages_that_foxglove_and_rosbags_read(tmp_path: Pa
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     assert metadata["rigsync"]["rig"] == "sim" and metadata["rigsync"]["version"]
     assert json.loads(metadata["config"]["rig"])["cameras"]["width"] == W
+    # which devices made it: the sim's two cameras by their serials
+    assert (metadata["device.left"]["serial"], metadata["device.right"]["serial"]) == (
+        "SIM1",
+        "SIM2",
+    )
+    assert metadata["device.left"]["model"] == "simulated uEye ML"
     calib_file = tmp_path / "calibration.yaml"
     calib_file.write_bytes(attachments["calibration.yaml"].data)
     calib = load_calibration(calib_file)
@@ -320,6 +326,37 @@ def test_the_mcap_sink_splits_files_each_whole_and_the_pairs_run_on(tmp_path: Pa
     assert status["mcap"]["errors"] == 0
 
 
+def test_a_restarted_rig_keeps_its_last_runs_file_and_records_beside_it(tmp_path: Path) -> None:
+    folder = tmp_path / "always"
+    text = SMALL + f'    sinks: [{{kind: mcap, path: "{folder}/flight.mcap"}}]\n'
+
+    def lefts(path: Path) -> int:
+        return [c.topic for _, c, _, _ in decoded(path)].count("/sim/left/image_raw")
+
+    def books() -> dict[str, Any]:
+        (mcap,) = [s for s in rig.sink_status() if s["kind"] == "mcap"]
+        return mcap
+
+    def written() -> int:
+        return int(books()["written"])
+
+    rig = run_rig(text, tmp_path)
+    try:
+        wait_until(lambda: written() >= 3, 120, "three results recorded")
+    finally:
+        rig.stop()
+    first = (folder / "flight.mcap").read_bytes()
+    assert lefts(folder / "flight.mcap") >= 3
+    rig.start()  # the same rig again, as a restart over HTTP does
+    try:
+        wait_until(lambda: written() >= 3, 120, "three results of the second run recorded")
+    finally:
+        rig.stop()
+    assert (folder / "flight.mcap").read_bytes() == first  # kept as it was
+    assert lefts(folder / "flight.1.mcap") >= 3
+    assert books()["errors"] == 0
+
+
 def test_a_full_disk_stops_the_recording_with_its_error_and_the_rig_runs_on(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -457,6 +494,12 @@ class Keep:
         pass
 
 
+def load_config_text(tmp_path: Path, text: str) -> Any:
+    path = tmp_path / "other.yaml"
+    path.write_text(text)
+    return load_config(path)
+
+
 def replay_rig(tmp_path: Path, text: str) -> tuple[ManagedRig, Keep]:
     cfg = tmp_path / "replay.yaml"
     cfg.write_text(text)
@@ -465,6 +508,35 @@ def replay_rig(tmp_path: Path, text: str) -> tuple[ManagedRig, Keep]:
     rig.attach("keep", keep)
     rig.start()
     return rig, keep
+
+
+def replayed(tmp_path: Path, text: str) -> list[tuple[int, int, np.ndarray]]:
+    """(seq, stamp, depth) of every pair a replay without ``loop`` serves."""
+    rig, keep = replay_rig(tmp_path, text)
+    try:
+        wait_until(lambda: "end of the recording" in (rig.reason or ""), 120, "the replay's end")
+        assert rig.state == "degraded"  # ended, and saying so
+    finally:
+        rig.stop()
+    return keep.got
+
+
+def same_depth(a: np.ndarray, b: np.ndarray) -> bool:
+    """The same pixels valid, with more than 1000 of them, and equal to the millimetre."""
+    finite = np.isfinite(a)
+    return bool(
+        np.array_equal(finite, np.isfinite(b))
+        and finite.sum() > 1000
+        and np.abs(a[finite] - b[finite]).max() < 0.001
+    )
+
+
+def recorded_depths(path: Path) -> dict[int, np.ndarray]:
+    return {
+        stamp_ns(msg): image_array(msg)
+        for _, channel, _, msg in decoded(path)
+        if channel.topic == "/sim/depth/image_rect"
+    }
 
 
 def test_a_replay_serves_the_recorded_pairs_with_their_numbers_stamps_and_depth(
@@ -477,23 +549,13 @@ def test_a_replay_serves_the_recorded_pairs_with_their_numbers_stamps_and_depth(
     for _, channel, message, msg in decoded(out):
         if channel.topic == "/sim/depth/image_rect":
             recorded[stamp_ns(msg)] = (message.sequence, image_array(msg))
-    rig, keep = replay_rig(
-        tmp_path, f"rigs:\n  - {{kind: replay, name: again, file: {out}, rate: 0}}\n"
-    )
-    try:
-        wait_until(lambda: "end of the recording" in (rig.reason or ""), 120, "the replay's end")
-        assert rig.state == "degraded"  # ended, and saying so
-    finally:
-        rig.stop()
+    got = replayed(tmp_path, f"rigs:\n  - {{kind: replay, name: again, file: {out}, rate: 0}}\n")
     # every recorded pair, none dropped (rate 0 waits for the rig), in order
-    assert [stamp for _, stamp, _ in keep.got] == sorted(recorded)
-    for seq, stamp, depth in keep.got:
+    assert [stamp for _, stamp, _ in got] == sorted(recorded)
+    for seq, stamp, depth in got:
         recorded_seq, recorded_depth = recorded[stamp]
         assert seq == recorded_seq
-        np.testing.assert_array_equal(np.isnan(depth), np.isnan(recorded_depth))
-        finite = np.isfinite(depth)
-        assert finite.sum() > 1000
-        assert np.abs(depth[finite] - recorded_depth[finite]).max() < 0.001  # to the mm
+        assert same_depth(depth, recorded_depth)
 
 
 def test_a_replay_keeps_the_recorded_timing_and_loops_with_numbers_running_on(
@@ -543,10 +605,22 @@ def test_placeholders_are_the_bare_three_and_names_are_ros_names(tmp_path: Path)
 
 
 def test_odometry_is_recorded_as_odom_and_tf(tmp_path: Path) -> None:
+    class Counting(McapSink):
+        poses = 0
+
+        def write_odometry(self, pose: Any) -> None:
+            super().write_odometry(pose)
+            self.poses += 1
+
     out = tmp_path / "odom.mcap"
-    text = SMALL + "    odometry: {enabled: true}\n"
-    proc = record(tmp_path, "--seconds", "3", "-o", str(out), config=text)
-    assert proc.returncode == 0, proc.stderr
+    rig = run_rig(SMALL + "    odometry: {enabled: true}\n", tmp_path)
+    sink = Counting("sim", out)
+    runner = rig.attach("rec", sink, inline=False)
+    try:  # odometry is the lowest-priority thread: a busy machine gives its poses late
+        wait_until(lambda: sink.poses >= 3, 240, "three poses recorded")
+    finally:
+        rig.stop()
+        runner.close()
     pairs: dict[int, int] = {}  # stamp -> the pair's sequence
     odom: list[tuple[int, Any]] = []
     tf: list[Any] = []
@@ -568,3 +642,77 @@ def test_odometry_is_recorded_as_odom_and_tf(tmp_path: Path) -> None:
     (moved,) = tf[-1].transforms
     assert (moved.header.frame_id, moved.child_frame_id) == ("sim_odom", "sim_base_link")
     assert len(tf) == len(odom)
+
+
+TUNED = SMALL + "    matcher: {block_size: 11}\n"  # the default is 5
+
+
+def test_a_replay_changes_its_matcher_where_the_recording_did(tmp_path: Path) -> None:
+    out = tmp_path / "tuned.mcap"
+    rig = run_rig(SMALL, tmp_path)
+    sink = McapSink("sim", out)
+    runner = rig.attach("rec", sink, inline=False)
+    try:
+        wait_until(lambda: sink.pairs >= 5, 120, "five pairs recorded")
+        (tuned,) = load_config_text(tmp_path, TUNED).rigs
+        rig.set_block("matcher", tuned)
+        changed_at = sink.pairs
+        wait_until(lambda: sink.pairs >= changed_at + 5, 120, "five more pairs")
+    finally:
+        rig.stop()
+        runner.close()
+    recorded = recorded_depths(out)
+    changes = [
+        (message.log_time, json.loads(msg.data)["matcher"]["block_size"])
+        for _, channel, message, msg in decoded(out)
+        if channel.topic == "/sim/rigsync/settings"
+    ]
+    sizes = [size for _, size in changes]
+    assert sizes[0] == 5 and sizes[-1] == 11
+    (changed,) = [
+        at for (at, size), before in zip(changes[1:], sizes, strict=False) if size != before
+    ]
+    after = [stamp for stamp in recorded if stamp > changed]
+    assert 3 <= len(after) < len(recorded) - 3
+    # the replay follows: every pair to the millimetre, before the change and after
+    got = replayed(tmp_path, f"rigs:\n  - {{kind: replay, name: again, file: {out}, rate: 0}}\n")
+    assert [stamp for _, stamp, _ in got] == sorted(recorded)
+    assert all(same_depth(depth, recorded[stamp]) for _, stamp, depth in got)
+    # a matcher the config names is kept: the pairs after the change come out otherwise
+    own = f"{{kind: replay, name: own, file: {out}, rate: 0, matcher: {{block_size: 5}}}}"
+    kept = {stamp: depth for _, stamp, depth in replayed(tmp_path, f"rigs:\n  - {own}\n")}
+    assert all(same_depth(kept[s], recorded[s]) for s in recorded if s < changed)
+    assert not any(same_depth(kept[s], recorded[s]) for s in after)
+
+
+def test_a_matcher_change_on_a_replay_runs_its_pairs_again(tmp_path: Path) -> None:
+    out = tmp_path / "flight.mcap"
+    assert record(tmp_path, "--pairs", "6", "-o", str(out)).returncode == 0
+    rig, keep = replay_rig(
+        tmp_path, f"rigs:\n  - {{kind: replay, name: again, file: {out}, rate: 0}}\n"
+    )
+    try:
+        wait_until(lambda: "end of the recording" in (rig.reason or ""), 120, "the replay's end")
+        first = list(keep.got)
+        (tuned,) = load_config_text(
+            tmp_path,
+            f"rigs:\n  - {{kind: replay, name: again, file: {out}, matcher: {{block_size: 11}}}}\n",
+        ).rigs
+        rig.set_block("matcher", tuned)  # as PATCH /rigs/again/matcher does
+        wait_until(lambda: len(keep.got) >= 2 * len(first), 120, "the pairs again")
+        wait_until(lambda: "end of the recording" in (rig.reason or ""), 120, "the second end")
+    finally:
+        rig.stop()
+    again = keep.got[len(first) :]
+    assert len(first) == len(again) == 6
+    # the numbers and stamps run on (served results never go back) ...
+    seqs = [seq for seq, _, _ in keep.got]
+    stamps = [stamp for _, stamp, _ in keep.got]
+    assert seqs == sorted(set(seqs)) and stamps == sorted(set(stamps))
+    # ... over the same pairs: a replay tuned from the start gives their depth
+    tuned = f"{{kind: replay, name: t, file: {out}, rate: 0, matcher: {{block_size: 11}}}}"
+    from_the_start = replayed(tmp_path, f"rigs:\n  - {tuned}\n")
+    for (_, _, depth), (_, _, expected), (_, _, before) in zip(
+        again, from_the_start, first, strict=True
+    ):
+        assert same_depth(depth, expected) and not same_depth(depth, before)
