@@ -130,9 +130,13 @@ class FeatureMatcher:
         rows = pr[order, 1]
         lo = np.searchsorted(rows, pl[:, 1] - p.max_row_diff_px, side="left")
         hi = np.searchsorted(rows, pl[:, 1] + p.max_row_diff_px, side="right")
-        for i in range(len(pl)):
-            band = order[lo[i] : hi[i]]
-            mask[i, band[pl[i, 0] - pr[band, 0] >= p.min_disparity_px]] = 1
+        # every (left, right in its band) at once: the bands laid end to end
+        lengths = hi - lo
+        left = np.repeat(np.arange(len(pl)), lengths)
+        starts = np.repeat(lo - (np.cumsum(lengths) - lengths), lengths)
+        right = order[starts + np.arange(len(left))]
+        ahead = pl[left, 0] - pr[right, 0] >= p.min_disparity_px
+        mask[left[ahead], right[ahead]] = 1
         return mask
 
     @staticmethod

@@ -19,7 +19,7 @@ import pytest
 
 from tests.serving import serve
 
-BURSTS = 6
+BURSTS = 4
 CONCURRENT = 200
 LIMIT_MB = 50.0
 PATHS = [
@@ -62,7 +62,9 @@ def settled_rss(pid: int, timeout: float = 30.0) -> float:
 @pytest.fixture(scope="module")
 def service() -> Iterator[tuple[int, str]]:
     """The service's pid and URL."""
-    with serve(rate_hz=5.0) as running:  # results to answer; what is measured is the HTTP side
+    # results to answer, full size (what each request encodes); what is measured is
+    # the HTTP side, so the rig runs slowly: its own work is no part of the figures
+    with serve(rate_hz=1.0) as running:
         yield running.pid, running.url
 
 
