@@ -10,7 +10,9 @@ lives in :class:`CameraBase` and :class:`TriggerBase`, as python-can's
 from __future__ import annotations
 
 import atexit
+import contextlib
 import logging
+import os
 import queue
 import threading
 import time
@@ -131,11 +133,26 @@ def left_running(thread: threading.Thread) -> None:
     _left_running.add(thread)
 
 
+def restore_priority(thread: threading.Thread) -> None:
+    """Give ``thread`` (a watcher at the lowest priority) the caller's priority
+    back, so that a stop or the exit waiting for it is not left waiting on a
+    thread a busy machine never schedules: nice 19 beside a busy core gets
+    about 1.5 % of it, and a 0.6 s feature detection then takes 40 s. Lowering
+    a nice value needs CAP_SYS_NICE (root has it); without it the thread
+    keeps its priority, and the wait is as long as it is."""
+    tid = thread.native_id
+    if tid is None or not thread.is_alive():
+        return
+    with contextlib.suppress(AttributeError, OSError):  # not Linux, not permitted, or ended
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, 0))
+
+
 @atexit.register
 def _join_left_running() -> None:
     deadline = time.monotonic() + EXIT_JOIN_S
     for thread in list(_left_running):
         if thread is not threading.current_thread():
+            restore_priority(thread)
             thread.join(timeout=max(0.0, deadline - time.monotonic()))
 
 

@@ -37,6 +37,7 @@ from rigsync.depth.pipeline import Pipeline, Result
 from rigsync.drivers.base import (
     DeviceError,
     left_running,
+    restore_priority,
 )
 from rigsync.drivers.clock import REAL, Clock
 from rigsync.drivers.families import RigParts, build_rig
@@ -49,7 +50,7 @@ from .held_trigger import HeldTrigger
 from .odometry import OdometryWorker
 from .outputs import LatestStore, UdpObstacleSink
 from .result import RigResult
-from .sinks import SinkRunner, open_sinks
+from .sinks import SinkRunner, entry_key, open_sinks
 
 log = logging.getLogger(__name__)
 
@@ -161,6 +162,7 @@ class ManagedRig:
             SinkRunner(self.name, "latest", "latest", self._store, inline=True)
         ]
         self.sinks: list[SinkRunner] = []
+        self._kept: dict[str, SinkRunner] = {}  # sinks that span runs, by their entry
         self._obstacle_sinks: list[SinkRunner] = []  # obstacles.udp, with the obstacle thread
         self._latency_ms: deque[float] = deque(maxlen=self.LATENCY_WINDOW)
         self._stage_ms: dict[str, deque[float]] = {}
@@ -302,13 +304,12 @@ class ManagedRig:
         )
         self._stop.clear()
         # the sinks before the first pair: each gets every result, the settings first
-        self.sinks = open_sinks(
-            self.name,
-            [
-                {**e.options(), "kind": e.kind, "name": e.name, "queue_size": e.queue_size}
-                for e in self.config.sinks
-            ],
-        )
+        entries = [
+            {**e.options(), "kind": e.kind, "name": e.name, "queue_size": e.queue_size}
+            for e in self.config.sinks
+        ]
+        self.sinks = open_sinks(self.name, entries, self._kept)
+        self._keep_sinks(entries)
         self._offer_settings()
         # the sinks get the settings again with the first pair: the cameras' own
         # values (the config's until they are open) and who the devices are
@@ -381,6 +382,8 @@ class ManagedRig:
             self._threads.clear()
             self._thread_ends.clear()
         deadline = time.monotonic() + self.JOIN_S
+        for thread in threads:
+            restore_priority(thread)  # a watcher of the lowest priority ends its step soon
         for thread in threads:
             thread.join(timeout=max(0.0, deadline - time.monotonic()))
         stuck = []
@@ -1086,11 +1089,37 @@ class ManagedRig:
         """Every sink's books (name, kind, written, dropped, errors, last error)."""
         return [r.status() for r in (*self._attached, *self.sinks, *self._obstacle_sinks)]
 
+    def _keep_sinks(self, entries: list[dict[str, Any]]) -> None:
+        """Keep the sinks that span runs (a ROS 2 node) for the next start, and
+        close those kept from a run before whose entry the config has no more;
+        each such sink may run the rig (``attach_control``)."""
+        keys = {entry_key(e): r for e, r in zip(entries, self.sinks, strict=True)}
+        for key, runner in list(self._kept.items()):
+            if keys.get(key) is not runner:
+                runner.close()
+        self._kept = {k: r for k, r in keys.items() if r.spans_runs}
+        for runner in self._kept.values():
+            attach = getattr(runner.sink, "attach_control", None)
+            if callable(attach):
+                attach(self.control)
+
+    def control(self, request: dict[str, Any]) -> dict[str, Any]:
+        """A change asked for outside HTTP (a ROS 2 ``/<ns>/set`` request),
+        checked as ``PATCH`` checks it: see :mod:`rigsync.rig.control`."""
+        from .control import apply_request
+
+        return apply_request(self, request)
+
     def _close_sinks(self) -> list[str]:
-        """Close the config's sinks once the runtime stopped publishing; the
-        names of those that did not close in time. Their books stay listed
-        until the next start opens new ones."""
-        sinks = self.sinks
+        """Close the config's sinks once the runtime stopped publishing (all but
+        those that span runs, which are told the rig stopped); the names of
+        those that did not close in time. Their books stay listed until the
+        next start opens new ones."""
+        kept = set(map(id, self._kept.values()))
+        sinks = [r for r in self.sinks if id(r) not in kept]
+        for runner in self.sinks:
+            if id(runner) in kept:
+                runner.offer("write_health", self.health())
         deadline = time.monotonic() + self.JOIN_S
         return [
             f"sink-{r.name}"
@@ -1102,8 +1131,9 @@ class ManagedRig:
         """Stop the rig and close the service's sinks too: the rig is done."""
         self.stop()
         self.end_recording()
-        for runner in self._attached:
+        for runner in (*self._attached, *self._kept.values()):
             runner.close()
+        self._kept = {}
 
     # -- recording ----------------------------------------------------------------------
     def start_recording(self, sink: Any) -> None:

@@ -56,15 +56,21 @@ RESULT_TOPICS: tuple[str, ...] = (
     "scan/horizontal",
     "scan/vertical",
     "points2",
+    "left/image_raw/compressed",
+    "right/image_raw/compressed",
+    "image_combine",
 )
-#: what is written unless topics are named: everything but the point cloud
-DEFAULT_TOPICS: frozenset[str] = frozenset(RESULT_TOPICS) - {"points2"}
+#: what is written unless topics are named: the depth, disparity and scans
+DEFAULT_TOPICS: frozenset[str] = frozenset(
+    {"depth/image_rect", "disparity", "scan/horizontal", "scan/vertical"}
+)
 
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 LASER_SCAN = "sensor_msgs/msg/LaserScan"
 DISPARITY = "stereo_msgs/msg/DisparityImage"
 POINT_CLOUD = "sensor_msgs/msg/PointCloud2"
+COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 STRING = "std_msgs/msg/String"
 DIAGNOSTICS = "diagnostic_msgs/msg/DiagnosticArray"
 TF = "tf2_msgs/msg/TFMessage"
@@ -114,6 +120,22 @@ def ros_namespace(rig: str) -> str:
     return f"rig_{name}" if not name or name[0].isdigit() else name
 
 
+_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+
+
+def checked_namespace(namespace: str) -> str:
+    """A ROS 2 namespace as given (``/uav``, ``uav/front``; ``/`` for none),
+    without its slashes at the ends; ValueError naming what is wrong."""
+    parts = [p for p in namespace.strip("/").split("/") if p] if namespace.strip("/") else []
+    for part in parts:
+        if not _NAME.fullmatch(part) or "__" in part:
+            raise ValueError(
+                f"namespace: {namespace!r} is no ROS 2 namespace; expected names of letters, "
+                "digits and single underscores, each starting with a letter, joined by /"
+            )
+    return "/".join(parts)
+
+
 def frames(rig: str) -> dict[str, str]:
     return {
         "base": f"{rig}_base_link",
@@ -129,7 +151,14 @@ class Ros2Mapping:
     messages of rig ``rig``; ``topics`` are the derived topics to make (see
     :data:`RESULT_TOPICS`)."""
 
-    def __init__(self, rig: str, topics: Iterable[str] = DEFAULT_TOPICS) -> None:
+    def __init__(
+        self,
+        rig: str,
+        topics: Iterable[str] = DEFAULT_TOPICS,
+        *,
+        namespace: str | None = None,
+        jpeg_quality: int = 90,
+    ) -> None:
         wanted = set(topics)
         unknown = wanted - set(RESULT_TOPICS)
         if unknown:
@@ -138,14 +167,15 @@ class Ros2Mapping:
                 f"expected some of {', '.join(RESULT_TOPICS)}"
             )
         self.rig = rig
-        self.namespace = ros_namespace(rig)
+        self.namespace = ros_namespace(rig) if namespace is None else checked_namespace(namespace)
+        self.jpeg_quality = jpeg_quality
         self.topics = frozenset(wanted)
         self.frames = frames(rig)
         self._types = typestore().types
         self._tf_baseline: float | None = None
 
     def topic(self, name: str) -> str:
-        return f"/{self.namespace}/{name}"
+        return f"/{self.namespace}/{name}" if self.namespace else f"/{name}"
 
     # -- pieces ------------------------------------------------------------------------
     def _header(self, stamp_ns: int, frame_id: str) -> Any:
@@ -175,6 +205,21 @@ class Ros2Mapping:
             is_bigendian=0,
             step=w * channels * a.dtype.itemsize,
             data=a.view(np.uint8).reshape(-1),
+        )
+
+    def compressed(self, array: np.ndarray, stamp_ns: int, frame_id: str) -> Any:
+        """sensor_msgs/CompressedImage: JPEG, with the format string of ROS's
+        image_transport (``mono8; jpeg compressed mono8``)."""
+        import cv2
+
+        encoding = "mono8" if array.ndim == 2 else "bgr8"
+        ok, jpeg = cv2.imencode(".jpg", array, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if not ok:
+            raise ValueError(f"image: {array.dtype} {array.shape} does not encode as JPEG")
+        return self._types[COMPRESSED_IMAGE](
+            header=self._header(stamp_ns, frame_id),
+            format=f"{encoding}; jpeg compressed {encoding}",
+            data=np.asarray(jpeg, np.uint8).reshape(-1),
         )
 
     def camera_info(self, result: Any, side: str) -> Any:
@@ -291,6 +336,15 @@ class Ros2Mapping:
             info = self.camera_info(result, side)
             yield Message(self.topic(f"{side}/camera_info"), CAMERA_INFO, info, stamp)
         wants = self.topics
+        for side, image in (("left", left), ("right", right)):
+            if f"{side}/image_raw/compressed" in wants:
+                jpeg = self.compressed(image, stamp, self.frames[side])
+                yield Message(
+                    self.topic(f"{side}/image_raw/compressed"), COMPRESSED_IMAGE, jpeg, stamp
+                )
+        if "image_combine" in wants:  # both views of the trigger side by side, one image
+            both = self.image(np.hstack([left, right]), stamp, self.frames["left"])
+            yield Message(self.topic("image_combine"), IMAGE, both, stamp)
         if "depth/image_rect" in wants:
             depth = self.image(
                 result.depth.astype(np.float32, copy=False), stamp, self.frames["left"]
@@ -347,6 +401,10 @@ class Ros2Mapping:
         )
         return Message("/tf", TF, self._types[TF](transforms=[moved]), int(pose.stamp_ns))
 
+    def string(self, text: str) -> Any:
+        """std_msgs/String."""
+        return self._types[STRING](data=text)
+
     def settings_message(self, settings: Mapping[str, Any], stamp_ns: int) -> Message:
         text = json.dumps(settings, default=str, sort_keys=True)
         msg = self._types[STRING](data=text)
@@ -390,11 +448,16 @@ class Ros2Mapping:
         )
 
     def diagnostics(
-        self, health: Mapping[str, Any], stamp_ns: int, extra: Mapping[str, Any] | None = None
+        self,
+        health: Mapping[str, Any],
+        stamp_ns: int,
+        extra: Mapping[str, Any] | None = None,
+        extra_name: str = "recorder",
     ) -> Message:
         """diagnostic_msgs/DiagnosticArray of a health snapshot: the rig's state
         as the level, rates, latency, pairing drops by cause, skew and gain as
-        key-values (``extra``: the writer's own books, e.g. its drops)."""
+        key-values (``extra``: the writer's own books, e.g. its drops, as
+        ``<extra_name>.<key>``)."""
         t = self._types
         state = str(health.get("state", ""))
         level = {"running": OK, "degraded": WARN, "failed": ERROR}.get(state, STALE)
@@ -404,7 +467,7 @@ class Ros2Mapping:
         values.update(_flatten("fps", health.get("fps")))
         values.update(_flatten("latency_ms", health.get("latency_ms")))
         values.update(_flatten("runtime", health.get("runtime")))
-        values.update(_flatten("recorder", extra))
+        values.update(_flatten(extra_name, extra))
         kv = t["diagnostic_msgs/msg/KeyValue"]
         status = t["diagnostic_msgs/msg/DiagnosticStatus"](
             level=level,

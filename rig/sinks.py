@@ -30,11 +30,12 @@ WebSocket hub) are sinks too, run ``inline`` on the publishing thread: each
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -48,6 +49,7 @@ ENTRY_POINT_GROUP = "rigsync.sinks"
 BUILTIN: dict[str, str] = {
     "udp": "rigsync.rig.outputs:udp_sink",
     "mcap": "rigsync.rig.recording:mcap_sink",
+    "ros2": "rigsync.rig.ros2_sink:ros2_sink",
 }
 
 #: keys of a ``sinks:`` entry that are rigsync's, not the sink's options
@@ -162,6 +164,12 @@ class SinkRunner:
         runner.closed = True
         return runner
 
+    @property
+    def spans_runs(self) -> bool:
+        """Whether the sink lives over its rig's stops and starts (a ROS 2 node
+        stays on the graph, to say the rig stopped and to take a start)."""
+        return bool(getattr(self.sink, "spans_runs", False)) and not self.closed
+
     def takes(self, method: str) -> bool:
         """Whether the sink defines ``method`` (``write_settings``, ...)."""
         return method in self._takes and not self.closed
@@ -270,9 +278,19 @@ class SinkRunner:
             }
 
 
-def open_sinks(rig: str, entries: list[Mapping[str, Any]]) -> list[SinkRunner]:
-    """A runner for each ``sinks:`` entry of rig ``rig``. A sink that cannot
-    be built is listed, failed, with the reason; the others run."""
+def entry_key(entry: Mapping[str, Any]) -> str:
+    """One ``sinks:`` entry as a key: the same entry, the same key."""
+    return json.dumps(entry, sort_keys=True, default=str)
+
+
+def open_sinks(
+    rig: str, entries: Sequence[Mapping[str, Any]], kept: Mapping[str, SinkRunner] | None = None
+) -> list[SinkRunner]:
+    """A runner for each ``sinks:`` entry of rig ``rig``; ``kept``: runners of
+    sinks that span the rig's runs (``spans_runs``, a ROS 2 node), by
+    :func:`entry_key`, taken again for the same entry instead of a new one.
+    A sink that cannot be built is listed, failed, with the reason; the
+    others run."""
     runners = []
     taken: dict[str, int] = {}
     for entry in entries:
@@ -280,6 +298,10 @@ def open_sinks(rig: str, entries: list[Mapping[str, Any]]) -> list[SinkRunner]:
         base = str(entry.get("name") or kind)
         taken[base] = taken.get(base, 0) + 1
         name = base if taken[base] == 1 else f"{base}-{taken[base]}"
+        again = (kept or {}).get(entry_key(entry))
+        if again is not None and not again.closed:
+            runners.append(again)
+            continue
         options = {k: v for k, v in entry.items() if k not in RESERVED}
         try:
             sink = sink_factory(kind)(rig, options)

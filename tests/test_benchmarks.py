@@ -20,9 +20,10 @@ def run(script: str, *args: str) -> dict:
         capture_output=True,
         text=True,
         timeout=300,
-        check=True,
+        check=False,
         cwd=ROOT,
     )
+    assert out.returncode == 0, f"{script} exited with {out.returncode}:\n{out.stderr}"
     return json.loads(out.stdout)
 
 

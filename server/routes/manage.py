@@ -29,6 +29,8 @@ from rigsync.calibration.io import load_any, save_calibration
 from rigsync.calibration.stereo import ViewPair
 from rigsync.calibration.stereo import calibrate as run_calibration
 from rigsync.depth.odometry import quaternion_xyzw
+from rigsync.rig import control
+from rigsync.rig.control import CameraPatch, Refused, TriggerPatch
 from rigsync.rig.managed import ManagedRig, SettingRefused
 from rigsync.rig.manager import RigManager
 from rigsync.rig.odometry import checked_matrix, rotation_from_quaternion
@@ -37,14 +39,11 @@ from rigsync.rig.persist import (
     Problem,
     block_base,
     check_persistable,
-    merged,
     persist_added,
     persist_block,
     persist_key,
     persist_removed,
-    rig_document,
     validate_posted_rig,
-    validate_rig,
 )
 
 from ..auth import RequireToken, read_limited
@@ -82,18 +81,6 @@ class Removed(BaseModel):
     removed: bool
 
 
-class CameraPatch(BaseModel):
-    """Camera settings to change; a setting left out stays as it is."""
-
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    exposure_ms: float | None = Field(None, description="exposure in milliseconds")
-    gain: float | None = Field(None, description="hardware gain (0..100 on uEye-like cameras)")
-    auto_gain: bool | None = Field(None, description="the camera's own gain control")
-    fps: float | None = Field(None, description="frame rate (cameras that can change it live)")
-    side: Literal["left", "right", "both"] = "both"
-
-
 class CameraValues(BaseModel):
     exposure_ms: float | None
     gain: float | None
@@ -104,14 +91,6 @@ class CameraValues(BaseModel):
 class CameraSettings(BaseModel):
     rig: str
     cameras: dict[str, CameraValues] = Field(description="by side, as the cameras report them")
-
-
-class TriggerPatch(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    rate_hz: float | None = Field(None, description="pulses per second")
-    width_us: float | None = Field(None, description="pulse width in microseconds")
-    running: bool | None = Field(None, description="false holds the trigger; true resumes it")
 
 
 class TriggerSettings(BaseModel):
@@ -171,8 +150,8 @@ def refuse(status: int, problems: list[Problem]) -> HTTPException:
 
 
 def refused(exc: SettingRefused, block: str | None = None) -> HTTPException:
-    field = f"{block}.{exc.field}" if block and exc.field not in ("side", "persist") else exc.field
-    return refuse(exc.status, [Problem(field, exc.message)])
+    why = control.refused_setting(exc, block)
+    return refuse(why.status, why.problems)
 
 
 def manager_of(request: Request) -> RigManager:
@@ -205,11 +184,10 @@ def data_root(request: Request) -> Path:
 
 def checked(rig: ManagedRig, block: str, values: dict[str, Any], request: Request) -> Any:
     """The rig's config with ``values`` merged into ``block``, checked as the file is."""
-    doc = merged(rig_document(rig.config), block, values, block_base(rig.config, block))
-    new, problems = validate_rig(doc, base_dir(request))
-    if problems:
-        raise refuse(422, problems)
-    return new
+    try:
+        return control.checked(rig, block, values, base_dir(request))
+    except Refused as exc:
+        raise refuse(exc.status, exc.problems) from None
 
 
 def persisted(request: Request, write: Any, *args: Any) -> None:
@@ -314,13 +292,11 @@ def remove_rig(
 
 
 def given(patch: BaseModel, block: str, exclude: set[str] | None = None) -> dict[str, Any]:
-    """The settings a patch names; a null is refused (leaving a key out keeps
-    its value; null would not say what to set)."""
-    values = patch.model_dump(exclude_unset=True, exclude=exclude)
-    nulls = [k for k, v in values.items() if v is None]
-    if nulls:
-        raise refuse(422, [Problem(f"{block}.{k}", "must be a value, got null") for k in nulls])
-    return values
+    """The settings a patch names; a null is refused (:func:`rigsync.rig.control.given`)."""
+    try:
+        return control.given(patch, block, exclude)
+    except Refused as exc:
+        raise refuse(exc.status, exc.problems) from None
 
 
 def applied(

@@ -20,7 +20,16 @@ from .manage import data_root, refuse
 
 router = APIRouter(tags=["recording"])
 
-Topic = Literal["depth/image_rect", "disparity", "scan/horizontal", "scan/vertical", "points2"]
+Topic = Literal[
+    "depth/image_rect",
+    "disparity",
+    "scan/horizontal",
+    "scan/vertical",
+    "points2",
+    "left/image_raw/compressed",
+    "right/image_raw/compressed",
+    "image_combine",
+]
 assert set(get_args(Topic)) == set(RESULT_TOPICS)  # one list of topics
 
 
