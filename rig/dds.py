@@ -169,6 +169,7 @@ class DdsNode:
         self._participant = DomainParticipant(domain_id)
         self._topics: dict[str, Any] = {}
         self._writers: dict[str, tuple[Any, str]] = {}
+        self._readers_of: dict[str, int] = {}  # matched readers by topic, as Cyclone says
         self._readers: list[Any] = []
         self._lock = threading.Lock()
         self.closed = False
@@ -185,6 +186,7 @@ class DdsNode:
 
     def writer(self, ros_topic: str, msgtype: str, qos: Qos) -> Any:
         """The writer of ``ros_topic`` (made on first use with ``qos``)."""
+        from cyclonedds.core import Listener
         from cyclonedds.pub import DataWriter
 
         with self._lock:
@@ -195,15 +197,30 @@ class DdsNode:
                         f"topic {ros_topic}: published as {known[1]}, now asked for {msgtype}"
                     )
                 return known[0]
-            writer = DataWriter(self._participant, self._topic(ros_topic, msgtype), qos.policies())
+            listener = Listener(on_publication_matched=self._matched_by(ros_topic))
+            writer = DataWriter(
+                self._participant, self._topic(ros_topic, msgtype), qos.policies(), listener
+            )
             self._writers[ros_topic] = (writer, msgtype)
             return writer
+
+    def _matched_by(self, ros_topic: str) -> Callable[[Any, Any], None]:
+        def matched(_writer: Any, status: Any) -> None:
+            self._readers_of[ros_topic] = int(status.current_count)
+
+        return matched
+
+    def has_readers(self, ros_topic: str) -> bool:
+        """Whether a reader (of a QoS the writer serves) takes ``ros_topic`` now:
+        a topic nobody subscribes to need not be made at all."""
+        return self._readers_of.get(ros_topic, 0) > 0
 
     def publish(
         self, ros_topic: str, msgtype: str, msg: Any, qos: Qos, stamp_ns: int | None = None
     ) -> None:
-        """Write ``msg`` (a rosbags message, or its CDR bytes) on ``ros_topic``,
-        with ``stamp_ns`` as its DDS source timestamp."""
+        """Write ``msg`` (a rosbags message, or its CDR bytes) on ``ros_topic``;
+        its DDS source timestamp is the time of writing, as a ROS 2 publisher's
+        is, unless ``stamp_ns`` is given."""
         from cyclonedds._clayer import ddspy_write, ddspy_write_ts
 
         writer = self.writer(ros_topic, msgtype, qos)
@@ -220,10 +237,18 @@ class DdsNode:
             raise DDSException(ret, f"writing {ros_topic}")
 
     def subscribe(
-        self, ros_topic: str, msgtype: str, qos: Qos, on_message: Callable[[Any], None]
+        self,
+        ros_topic: str,
+        msgtype: str,
+        qos: Qos,
+        on_message: Callable[[Any, int], None],
+        *,
+        raw: bool = False,
     ) -> None:
-        """Call ``on_message`` with each ``ros_topic`` message (a rosbags
-        message, decoded from the bytes that came) on a thread of Cyclone's."""
+        """Call ``on_message(message, sent_ns)`` with each ``ros_topic``
+        message (a rosbags message decoded from the bytes that came, or with
+        ``raw`` the CDR bytes themselves) and its DDS source timestamp, on a
+        thread of Cyclone's."""
         from cyclonedds._clayer import ddspy_take
         from cyclonedds.core import InstanceState, Listener, SampleState, ViewState
         from cyclonedds.sub import DataReader
@@ -237,7 +262,8 @@ class DdsNode:
                 return
             for data, info in taken:
                 if info.valid_data:  # not a writer that left
-                    on_message(store.deserialize_cdr(data, msgtype))
+                    msg = data if raw else store.deserialize_cdr(data, msgtype)
+                    on_message(msg, info.source_timestamp)
 
         listener = Listener(on_data_available=arrived)
         with self._lock:

@@ -41,7 +41,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
@@ -75,6 +75,28 @@ STRING = "std_msgs/msg/String"
 DIAGNOSTICS = "diagnostic_msgs/msg/DiagnosticArray"
 TF = "tf2_msgs/msg/TFMessage"
 ODOMETRY = "nav_msgs/msg/Odometry"
+
+#: the message type of each topic, by its name under the rig's namespace (or
+#: its absolute name for the global ones)
+TOPIC_TYPES: dict[str, str] = {
+    "left/image_raw": IMAGE,
+    "right/image_raw": IMAGE,
+    "left/camera_info": CAMERA_INFO,
+    "right/camera_info": CAMERA_INFO,
+    "left/image_raw/compressed": COMPRESSED_IMAGE,
+    "right/image_raw/compressed": COMPRESSED_IMAGE,
+    "image_combine": IMAGE,
+    "depth/image_rect": IMAGE,
+    "disparity": DISPARITY,
+    "scan/horizontal": LASER_SCAN,
+    "scan/vertical": LASER_SCAN,
+    "points2": POINT_CLOUD,
+    "odom": ODOMETRY,
+    "rigsync/settings": STRING,
+    "/tf": TF,
+    "/tf_static": TF,
+    "/diagnostics": DIAGNOSTICS,
+}
 
 #: ROS's DiagnosticStatus levels
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
@@ -319,44 +341,48 @@ class Ros2Mapping:
         )
 
     # -- what a sink is handed ---------------------------------------------------------
-    def result_messages(self, result: Any) -> Iterator[Message]:
-        """Every message of one processed pair, raw images first."""
+    def result_messages(
+        self, result: Any, wanted: Callable[[str], bool] | None = None
+    ) -> Iterator[Message]:
+        """Every message of one processed pair, raw images first; ``wanted``
+        (a topic's name under the namespace -> whether to make it) leaves out
+        those nobody takes before any work is spent on them."""
         stamp = int(result.stamp_ns)
         left, right = result.raw
-        yield Message(
-            self.topic("left/image_raw"), IMAGE, self.image(left, stamp, self.frames["left"]), stamp
-        )
-        yield Message(
-            self.topic("right/image_raw"),
-            IMAGE,
-            self.image(right, stamp, self.frames["right"]),
-            stamp,
-        )
-        for side in ("left", "right"):
-            info = self.camera_info(result, side)
-            yield Message(self.topic(f"{side}/camera_info"), CAMERA_INFO, info, stamp)
+        views = {"left": left, "right": right}
         wants = self.topics
-        for side, image in (("left", left), ("right", right)):
-            if f"{side}/image_raw/compressed" in wants:
-                jpeg = self.compressed(image, stamp, self.frames[side])
-                yield Message(
-                    self.topic(f"{side}/image_raw/compressed"), COMPRESSED_IMAGE, jpeg, stamp
-                )
-        if "image_combine" in wants:  # both views of the trigger side by side, one image
+
+        def asked(name: str, optional: bool = True) -> bool:
+            return (not optional or name in wants) and (wanted is None or wanted(name))
+
+        for side in ("left", "right"):
+            if asked(f"{side}/image_raw", optional=False):
+                image = self.image(views[side], stamp, self.frames[side])
+                yield Message(self.topic(f"{side}/image_raw"), IMAGE, image, stamp)
+        for side in ("left", "right"):
+            if asked(f"{side}/camera_info", optional=False):
+                info = self.camera_info(result, side)
+                yield Message(self.topic(f"{side}/camera_info"), CAMERA_INFO, info, stamp)
+        for side in ("left", "right"):
+            name = f"{side}/image_raw/compressed"
+            if asked(name):
+                jpeg = self.compressed(views[side], stamp, self.frames[side])
+                yield Message(self.topic(name), COMPRESSED_IMAGE, jpeg, stamp)
+        if asked("image_combine"):  # both views of the trigger side by side, one image
             both = self.image(np.hstack([left, right]), stamp, self.frames["left"])
             yield Message(self.topic("image_combine"), IMAGE, both, stamp)
-        if "depth/image_rect" in wants:
+        if asked("depth/image_rect"):
             depth = self.image(
                 result.depth.astype(np.float32, copy=False), stamp, self.frames["left"]
             )
             yield Message(self.topic("depth/image_rect"), IMAGE, depth, stamp)
-        if "disparity" in wants:
+        if asked("disparity"):
             yield Message(self.topic("disparity"), DISPARITY, self.disparity(result), stamp)
         for which in ("horizontal", "vertical"):
-            if f"scan/{which}" in wants:
+            if asked(f"scan/{which}"):
                 scan = self.laser_scan(getattr(result, which), stamp)
                 yield Message(self.topic(f"scan/{which}"), LASER_SCAN, scan, stamp)
-        if "points2" in wants:
+        if asked("points2"):
             cloud = self.point_cloud(result)
             if cloud is not None:
                 yield Message(self.topic("points2"), POINT_CLOUD, cloud, stamp)

@@ -42,6 +42,7 @@ from .ros2 import (
     POINT_CLOUD,
     RESULT_TOPICS,
     STRING,
+    TOPIC_TYPES,
     Message,
     Ros2Mapping,
 )
@@ -154,6 +155,8 @@ class Ros2Sink:
         self._baseline: float | object | None = _UNSENT
         self._lock = threading.Lock()
         self.published = 0
+        for name in self._enabled():  # every writer now, so subscribers find them
+            self._node.writer(self.ros_topic(name), TOPIC_TYPES[name], self.qos_of(name))
         if self.control_enabled:  # the answers' writer first: a client sees both at once
             self._node.writer(self.ros_topic(STATUS_TOPIC), STRING, RELIABLE)
             self._node.subscribe(self.ros_topic(CONTROL_TOPIC), STRING, RELIABLE, self._on_request)
@@ -170,24 +173,31 @@ class Ros2Sink:
             return target if target.startswith("/") else self.mapping.topic(target)
         return name if name.startswith("/") else self.mapping.topic(name)
 
-    def qos_of(self, name: str, msgtype: str) -> Qos:
+    def _enabled(self) -> list[str]:
+        """The topics this sink publishes, by their names under the namespace."""
+        optional = set(RESULT_TOPICS) - set(self.mapping.topics)
+        return [n for n in TOPICS if n not in optional and self._remap.get(n, True) is not False]
+
+    def qos_of(self, name: str) -> Qos:
         if name in self._qos:
             return self._qos[name]
-        if name == "/tf_static" or name == "rigsync/settings":
+        if name in ("/tf_static", "rigsync/settings"):
             return LATCHED  # a late subscriber still gets them
-        return self._defaults["sensor_data" if msgtype in SENSOR_TYPES else "reliable"]
+        sensor = TOPIC_TYPES[name] in SENSOR_TYPES
+        return self._defaults["sensor_data" if sensor else "reliable"]
+
+    def _wanted(self, name: str) -> bool:
+        """Whether a result topic is enabled and someone takes it: one nobody
+        subscribes to is not made (its JPEG not encoded, its image not copied)."""
+        return self._remap.get(name, True) is not False and self._node.has_readers(
+            self.ros_topic(name)
+        )
 
     def _publish(self, message: Message) -> None:
         name = self._name(message.topic)
         if self._remap.get(name, True) is False:
             return
-        self._node.publish(
-            self.ros_topic(name),
-            message.msgtype,
-            message.msg,
-            self.qos_of(name, message.msgtype),
-            message.stamp_ns,
-        )
+        self._node.publish(self.ros_topic(name), message.msgtype, message.msg, self.qos_of(name))
         self.published += 1
 
     # -- what the rig hands its sinks ----------------------------------------------------
@@ -197,7 +207,7 @@ class Ros2Sink:
             if baseline != self._baseline:  # the frames, latched, again when they change
                 self._baseline = baseline
                 self._publish(self.mapping.tf_static(baseline, int(result.stamp_ns)))
-            for message in self.mapping.result_messages(result):
+            for message in self.mapping.result_messages(result, self._wanted):
                 self._publish(message)
 
     def write_settings(self, settings: dict[str, Any]) -> None:
@@ -225,7 +235,7 @@ class Ros2Sink:
         self._node.close()
 
     # -- control -------------------------------------------------------------------------
-    def _on_request(self, msg: Any) -> None:
+    def _on_request(self, msg: Any, _sent_ns: int = 0) -> None:
         """A request on ``/<ns>/set``: applied by the rig's handler, answered on
         ``/<ns>/set/status`` (JSON: ``ok``, ``error``, ``problems`` naming each
         field, and what the request's ``id`` was)."""

@@ -163,3 +163,27 @@ def test_recording_benchmark_reports_both_runs() -> None:
     # the replay goes through every recorded pair
     assert report["replay_rate_0"]["pairs"] == recorded["pairs_in_file"]
     assert positive(report["replay_rate_0"]["pairs_per_s"])
+
+
+def test_ros2_benchmark_reports_both_runs_and_the_scan_latency() -> None:
+    report = run("ros2.py", "--seconds", "1")
+    plain, published = report["without_sink"], report["with_ros2_sink"]
+    for entry in (plain, published):
+        assert positive(entry["pairs_per_s"]) and positive(entry["cpu_ms_per_pair"])
+    assert report["pair_rate_ratio"] == pytest.approx(
+        published["pairs_per_s"] / plain["pairs_per_s"], abs=0.001
+    )
+    got = published["subscriber"]
+    # the second process got every kind of topic the sink publishes
+    assert set(got["messages"]) >= {
+        "left/image_raw",
+        "right/camera_info",
+        "depth/image_rect",
+        "scan/horizontal",
+        "points2",
+        "image_combine",
+        "left/image_raw/compressed",
+        "/tf_static",
+    }
+    latency = got["scan_latency_ms"]
+    assert latency["count"] > 0 and 0 < latency["p50"] <= latency["p99"] <= latency["max"]

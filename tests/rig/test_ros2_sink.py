@@ -333,9 +333,59 @@ def test_remapped_topics_reproduce_the_uav_systems_graph(monkeypatch: pytest.Mon
         assert sink.ros_topic("right/image_raw") == "/camera/right/image_raw"
         assert sink.ros_topic("/tf_static") == "/tf_static"
         assert "image_combine" in sink.mapping.topics and "points2" not in sink.mapping.topics
-        assert sink.qos_of("left/image_raw", "sensor_msgs/msg/Image") == dds.SENSOR_DATA
-        assert sink.qos_of("scan/horizontal", "sensor_msgs/msg/LaserScan") == dds.RELIABLE
-        assert sink.qos_of("/tf_static", "tf2_msgs/msg/TFMessage") == dds.LATCHED
+        assert sink.qos_of("left/image_raw") == dds.SENSOR_DATA
+        assert sink.qos_of("scan/horizontal") == dds.RELIABLE
+        assert sink.qos_of("/tf_static") == dds.LATCHED
     finally:
         sink.close()
     assert Ros2Mapping("uav", namespace="/").topic("odom") == "/odom"
+
+
+def test_the_service_publishes_what_http_serves(
+    tmp_path: Path, domain: int, consumers: list[Consumer]
+) -> None:
+    """``rigsync serve`` with ``sinks: [{kind: ros2}]``: a ROS 2 node on the
+    domain gets the pairs that HTTP serves, with the same stamps."""
+    from tests.serving import serve
+
+    config = tmp_path / "rigs.yaml"
+    config.write_text(SMALL + "    sinks: [{kind: ros2}]\n")
+    watcher = Consumer("watch", "sim", "20", "120")
+    consumers.append(watcher)
+    assert watcher.next() == {"ready": True}
+    served: set[int] = set()
+    with serve(config, timeout_s=60.0) as running:
+        lines = [watcher.next()]
+        while "done" not in lines[-1]:
+            scan = running.client.get("/rigs/sim/scans/latest")
+            if scan.status_code == 200:
+                served.add(int(scan.headers["X-Rigsync-Stamp-Ns"]))
+            lines.append(watcher.next())
+    assert lines[-1]["done"] is True, lines[-1]
+    scans = [m for m in lines if m.get("topic") == "scan/horizontal"]
+    assert len(scans) == 20 and not [m for m in lines if "error" in m]
+    # the pairs HTTP answered with are among those the node got, stamp for stamp
+    assert served & {m["stamp_ns"] for m in scans}
+
+
+def test_the_rviz_config_subscribes_as_the_sink_publishes(monkeypatch: pytest.MonkeyPatch) -> None:
+    """docs/rviz/rigsync.rviz: the sim rig's topics, each with a QoS its writer serves."""
+    import yaml
+
+    monkeypatch.setenv("CYCLONEDDS_URI", LOOPBACK)
+    doc = yaml.safe_load((Path(__file__).parents[2] / "docs/rviz/rigsync.rviz").read_text())
+    manager = doc["Visualization Manager"]
+    assert manager["Global Options"]["Fixed Frame"] == "sim_base_link"
+    topics = {d["Topic"]["Value"]: d["Topic"] for d in manager["Displays"] if "Topic" in d}
+    sink = Ros2Sink("sim", domain_id=230)
+    try:
+        shown = ("scan/horizontal", "scan/vertical", "depth/image_rect")
+        names = {sink.ros_topic(n): n for n in shown}
+        assert set(topics) == set(names)
+        for topic, qos in topics.items():
+            writer = sink.qos_of(names[topic])
+            asked = qos["Reliability Policy"].lower().replace(" ", "_")
+            # a best-effort writer serves only best-effort readers
+            assert writer.reliability == "reliable" or asked == "best_effort", topic
+    finally:
+        sink.close()
