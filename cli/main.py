@@ -69,7 +69,7 @@ def _log_level(value: str) -> str:
     return value.lower()
 
 
-def check_listen(host: str, port: int) -> None:
+def check_listen(host: str, port: int, option: str = "--port") -> None:
     """Refuse an address the service could not listen on, before any rig starts:
     a host that does not resolve, an address not on this machine, a port in use.
     The probe binds as uvicorn will (SO_REUSEADDR) and closes at once."""
@@ -84,7 +84,7 @@ def check_listen(host: str, port: int) -> None:
             probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             probe.bind(address)
     except OSError as exc:
-        raise fail(f"--host {host} --port {port}: cannot listen: {exc.strerror or exc}") from None
+        raise fail(f"--host {host} {option} {port}: cannot listen: {exc.strerror or exc}") from None
 
 
 @app.command()
@@ -103,10 +103,27 @@ def serve(
             help="Logging threshold.", metavar="[" + "|".join(LOG_LEVELS) + "]", callback=_log_level
         ),
     ] = "info",
+    foxglove_port: Annotated[
+        int | None,
+        typer.Option(
+            help="Also serve every rig to Foxglove's app on this WebSocket port "
+            "(service.foxglove in the config: its host and images).",
+            min=0,
+            max=65535,
+        ),
+    ] = None,
 ) -> None:
     """Run the service: start every rig in the config and serve it over HTTP."""
     cfg = _load_or_exit(config) if config is not None else None
     check_listen(host, port)  # before any rig starts
+    if foxglove_port is not None:
+        from rigsync.rig.config import FoxgloveConfig, default_config
+
+        cfg = cfg or default_config()
+        given = cfg.service.foxglove or FoxgloveConfig()
+        cfg.service.foxglove = given.model_copy(update={"port": foxglove_port})
+    if cfg is not None and cfg.service.foxglove is not None and cfg.service.foxglove.port:
+        check_listen(cfg.service.foxglove.host, cfg.service.foxglove.port, "--foxglove-port")
     import uvicorn
     from rigsync.server.app import create_app
 
@@ -133,6 +150,8 @@ def serve(
         line(f"  ws://{host}:{port}/rigs/{name}/ws")
     line(f"  {base}/metrics")
     line(f"  {base}/docs")
+    if application.state.foxglove is not None:
+        line(f"  {application.state.foxglove.url}  (Foxglove: open a WebSocket connection)")
     token = application.state.token_info
     if token.generated:  # once: later starts read it from the file
         line(f"token (changing rigs needs 'Authorization: Bearer <token>'): {token.value}")

@@ -31,7 +31,7 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, NoReturn
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
@@ -304,6 +304,7 @@ class ReplayCamera(CameraBase):
     (``device_ts_ns``, wall-clock ns)."""
 
     driver = "replay"
+    LAST_PAIRS_S = 30.0  # the longest the end waits for the last pairs to be published
 
     def __init__(self, name: str, recording: Recording, *, rate: float, loop: bool,
                  start_s: float, end_s: float | None) -> None:  # fmt: skip
@@ -322,6 +323,7 @@ class ReplayCamera(CameraBase):
         self._changes_lock = threading.Lock()
         self._ended = False
         self._t0: tuple[int, int] | None = None  # (first stamp played, monotonic then)
+        self._ending_since: float | None = None
         self._published = threading.Condition()
         self._handed = 0
         self._done = 0
@@ -332,6 +334,7 @@ class ReplayCamera(CameraBase):
         if self._ended:
             raise EndOfRecording(self.name, "end of the recording (loop: false)")
         self._pairs = self._iterate()
+        self._ending_since = None
 
     def _close(self) -> None:
         self._pairs = self._pending = None
@@ -411,6 +414,7 @@ class ReplayCamera(CameraBase):
         running on), also after it ended: new settings on the same pairs."""
         self._rewind.set()
         self._ended = False
+        self._ending_since = None
 
     def settings_due(self, seq: int) -> dict[str, Any] | None:
         """The newest settings recorded before pair ``seq`` that are not yet
@@ -436,8 +440,7 @@ class ReplayCamera(CameraBase):
                     self._pairs = self._iterate()
                     self._pending = next(self._pairs, None)
                 if self._pending is None:
-                    self._ended = True
-                    raise EndOfRecording(self.name, "end of the recording (loop: false)") from None
+                    self._end(timeout)
         seq, stamp, image, settings = self._pending
         if self.rate > 0.0:
             now = time.monotonic_ns()
@@ -458,6 +461,20 @@ class ReplayCamera(CameraBase):
         with self._published:
             self._handed += 1
         return Frame(image, time.monotonic_ns(), self.name, stamp, seq, seq)
+
+    def _end(self, timeout: float) -> NoReturn:
+        """The recording is over: said once the rig has published every pair
+        handed out (the rig's state then means all of it is out), or once it
+        has had :attr:`LAST_PAIRS_S` for them (a pair that failed never is)."""
+        now = time.monotonic()
+        if self._ending_since is None:
+            self._ending_since = now
+        with self._published:
+            out = self._published.wait_for(lambda: self._done >= self._handed, timeout)
+        if not out and now - self._ending_since < self.LAST_PAIRS_S:
+            raise DeviceTimeout(self.name, "the last recorded pairs are still being processed")
+        self._ended = True
+        raise EndOfRecording(self.name, "end of the recording (loop: false)")
 
     def _wait_for_the_rig(self, timeout: float) -> None:
         """At most two pairs in flight: the rig's workers stay busy and none is

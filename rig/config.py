@@ -291,6 +291,20 @@ _ORIGIN = re.compile(
 )
 
 
+class FoxgloveConfig(BaseModel):
+    """``service.foxglove``: a Foxglove WebSocket server beside the HTTP one,
+    carrying every rig's channels (docs/foxglove.md)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    port: Annotated[int, Field(ge=0, le=65535)] = 8765  # 0: any free port
+    host: str = "127.0.0.1"  # as the service: this machine only, unless said
+    images: Literal["jpeg", "raw"] = "jpeg"  # foxglove.CompressedImage, or RawImage
+    jpeg_quality: Annotated[int, Field(ge=1, le=100)] = 80
+    depth: Literal["raw", "colour"] = "raw"  # 32FC1 metres, or a colour map
+    backlog: Annotated[int, Field(ge=8, le=65536)] = 256  # messages kept for a slow client
+
+
 class ServiceConfig(BaseModel):
     """The service's own settings (``service:`` beside ``rigs:``): who may
     change and read rigs, which web pages may call it, how big an upload may
@@ -309,6 +323,8 @@ class ServiceConfig(BaseModel):
     # replay videos, parameter files) must lie; relative to the config file's folder.
     # None: the config file's folder. The config file itself may name files anywhere.
     data_dir: Path | None = None
+    # a Foxglove WebSocket server (rigsync serve --foxglove-port sets one too)
+    foxglove: FoxgloveConfig | None = None
 
     @field_validator("token")
     @classmethod

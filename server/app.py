@@ -56,6 +56,8 @@ def create_app(config: ConfigFile | None = None, config_path: Path | None = None
     streams = StreamHub(manager)
     metrics.streams = streams
 
+    foxglove = open_foxglove(service, manager)
+
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         manager.start()
@@ -66,6 +68,8 @@ def create_app(config: ConfigFile | None = None, config_path: Path | None = None
             metrics.stop()
             manager.stop()
             encoder.close()
+            if foxglove is not None:
+                foxglove.close()
 
     app = FastAPI(
         title="rigsync",
@@ -91,6 +95,7 @@ def create_app(config: ConfigFile | None = None, config_path: Path | None = None
     app.state.max_upload_bytes = service.max_upload_bytes
     app.state.encoder = encoder
     app.state.streams = streams
+    app.state.foxglove = foxglove
     for router in (
         routes.service,
         routes.rigs,
@@ -115,6 +120,36 @@ def create_app(config: ConfigFile | None = None, config_path: Path | None = None
         )
     app.add_middleware(HeadAsGet)
     return app
+
+
+def open_foxglove(service: Any, manager: RigManager) -> Any:
+    """The Foxglove WebSocket server of ``service.foxglove``, carrying every
+    rig, those added later too; None without one. ``ValueError`` where it
+    may not bind (closed reading, an address beyond loopback) or cannot."""
+    settings = service.foxglove
+    if settings is None:
+        return None
+    from rigsync.rig.foxglove import FoxgloveBridge
+
+    try:
+        bridge = FoxgloveBridge(
+            host=settings.host,
+            port=settings.port,
+            read_open=service.read_only_open,
+            images=settings.images,
+            jpeg_quality=settings.jpeg_quality,
+            depth=settings.depth,
+            backlog=settings.backlog,
+        )
+    except RuntimeError as exc:  # the SDK's: the port taken, the address not this machine's
+        raise ValueError(
+            f"service.foxglove: cannot listen on {settings.host}:{settings.port}: {exc}"
+        ) from None
+    for rig in manager.rigs.values():
+        bridge.add(rig)
+    manager.on_added.append(bridge.add)
+    manager.on_removed.append(bridge.remove)
+    return bridge
 
 
 # -- errors --------------------------------------------------------------------------

@@ -70,6 +70,7 @@ class Service:
         timeout_s: float = 10.0,
         rate_hz: float | None = None,
         small: bool = False,
+        args: list[str] | None = None,
     ) -> None:
         self._folder: tempfile.TemporaryDirectory[str] | None = None
         if rate_hz is not None:
@@ -88,7 +89,8 @@ class Service:
                 full.pop(key, None)
             else:
                 full[key] = value
-        args = ["--port", str(self.port), "--log-level", "warning"]
+        extra = list(args or [])
+        args = ["--port", str(self.port), "--log-level", "warning", *extra]
         if config is not None:
             args += ["--config", str(config)]
         self.proc = subprocess.Popen(
@@ -164,12 +166,13 @@ def serve(
     timeout_s: float = 10.0,
     rate_hz: float | None = None,
     small: bool = False,
+    args: list[str] | None = None,
 ) -> Iterator[Service]:
     """A running ``rigsync serve`` (``--config config``, or the built-in sim
     rig, at ``rate_hz`` if given), ready by ``until`` (default
     :func:`first_scan`), stopped on exit."""
     service = Service(
-        config, env=env, token=token, timeout_s=timeout_s, rate_hz=rate_hz, small=small
+        config, env=env, token=token, timeout_s=timeout_s, rate_hz=rate_hz, small=small, args=args
     )
     try:
         service.wait(until or first_scan(), what)

@@ -118,6 +118,9 @@ def index(request: Request, manager: ManagerDep) -> Index | Response:
         links[f"{name}.scans"] = f"{base}/rigs/{name}/scans/latest"
         links[f"{name}.depth"] = f"{base}/rigs/{name}/depth/latest"
     links["dashboard"] = f"{base}/"
+    foxglove = getattr(request.app.state, "foxglove", None)
+    if foxglove is not None:  # the live view's WebSocket, as the server binds it
+        links["foxglove"] = foxglove.url
     body = Index(service="rigsync", version=version(), links=links)
     return JSONResponse(body.model_dump(), headers={"Vary": "Accept"})
 

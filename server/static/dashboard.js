@@ -1084,10 +1084,27 @@ async function useToken(event) {
 
 // -- start ----------------------------------------------------------------------------------
 
+// The service's Foxglove live view, where it runs one: its WebSocket on the host this
+// page came from (the server binds it as the service is bound), opened in Foxglove's app.
+function showFoxglove(wsUrl) {
+  const link = $("foxglove");
+  if (!wsUrl) {
+    link.hidden = true;
+    return;
+  }
+  const port = new URL(wsUrl.replace(/^ws/, "http")).port;
+  const host = location.hostname.includes(":") ? `[${location.hostname}]` : location.hostname;
+  const ws = `ws://${host}:${port}`;
+  link.href = `https://app.foxglove.dev/~/view?ds=foxglove-websocket&ds.url=${encodeURIComponent(ws)}`;
+  link.title = ws;
+  link.hidden = false;
+}
+
 async function showVersion() {
   try {
     const index = await getJson("");
     $("version").textContent = `${index.service} ${index.version}`;
+    showFoxglove(index.links && index.links.foxglove);
   } catch {
     // the poll reports an unreachable service
   }

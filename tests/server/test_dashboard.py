@@ -8,6 +8,7 @@ import math
 import time
 from collections.abc import Iterator
 from typing import Any
+from urllib.parse import quote
 
 import httpx
 import numpy as np
@@ -38,7 +39,8 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
     and the CPU is left to the browser and the tests beside it."""
     require_browser()
     path = tmp_path_factory.mktemp("dashboard") / "rigs.yaml"
-    path.write_text(sim_at(5.0, small=True))
+    # with a Foxglove live view, that the page links to
+    path.write_text(sim_at(5.0, small=True) + f"service:\n  foxglove: {{port: {free_port()}}}\n")
     svc = Service(free_port(), config=path)
     svc.start()
     try:
@@ -75,6 +77,7 @@ class Page:
         )
         self.page.on("pageerror", lambda e: self.errors.append(f"pageerror: {e}"))
         self.page.set_default_timeout(LIVE_S * 1000)
+        self.service = service
         self.page.goto(service.url + "/")
 
     def wait_live(self) -> None:
@@ -181,6 +184,14 @@ def test_page_loads_without_errors_and_draws_scans_and_views(page: Page) -> None
         assert np.median(chroma) < 10, v  # the mono cameras are grey
     chroma = views["disparity"].max(axis=-1) - views["disparity"].min(axis=-1)
     assert (chroma > 80).mean() > 0.2  # colour-mapped, over the ROI at least
+
+    # "Open in Foxglove": the service's live view, on the host the page came from
+    fox = page.page.locator("#foxglove")
+    assert fox.is_visible() and fox.text_content() == "Open in Foxglove"
+    live = page.service.client.get("/").json()["links"]["foxglove"]
+    href = fox.get_attribute("href") or ""
+    assert href.startswith("https://app.foxglove.dev/")
+    assert "ds=foxglove-websocket" in href and f"ds.url={quote(live, safe='')}" in href
 
 
 def test_page_fits_a_phone(browser: Any, service: Service) -> None:
