@@ -23,9 +23,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from rigsync.rig.config import rig_model
-from rigsync.rig.foxglove import FoxgloveBridge
-from rigsync.rig.managed import ManagedRig
+# run as a script, this folder is first on sys.path, and `import foxglove` (the
+# SDK, in rigsync.rig.foxglove) would find this file instead
+HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != HERE]
+
+from rigsync.rig.config import rig_model  # noqa: E402
+from rigsync.rig.foxglove import FoxgloveBridge  # noqa: E402
+from rigsync.rig.managed import ManagedRig  # noqa: E402
 
 
 def cpu_s() -> float:
@@ -35,7 +40,8 @@ def cpu_s() -> float:
 
 def run(seconds: float, clients: int) -> dict[str, Any]:
     bridge = FoxgloveBridge(port=0)
-    rig = ManagedRig(rig_model("sim")(name="uav", kind="sim"), 0)
+    wall = time.time_ns() - time.monotonic_ns()  # stamps in wall-clock time, as served
+    rig = ManagedRig(rig_model("sim")(name="uav", kind="sim"), wall)
     bridge.add(rig)
     rig.start()
     deadline = time.monotonic() + 60
@@ -44,7 +50,7 @@ def run(seconds: float, clients: int) -> dict[str, Any]:
     proc = None
     if clients:
         proc = subprocess.Popen(
-            [sys.executable, str(Path(__file__).with_name("foxglove_clients.py")), bridge.url,
+            [sys.executable, str(HERE / "foxglove_clients.py"), bridge.url,
              str(clients), str(seconds)],
             stdout=subprocess.PIPE,
             text=True,

@@ -187,3 +187,21 @@ def test_ros2_benchmark_reports_both_runs_and_the_scan_latency() -> None:
     }
     latency = got["scan_latency_ms"]
     assert latency["count"] > 0 and 0 < latency["p50"] <= latency["p99"] <= latency["max"]
+
+
+def test_foxglove_benchmark_reports_each_client_count() -> None:
+    report = run("foxglove.py", "--seconds", "1", "--clients", "1", "2")
+    assert positive(report["no_client"]["pairs_per_s"])
+    assert [r["clients"] for r in report["with_clients"]] == [1, 2]
+    for r in report["with_clients"]:
+        assert r["ratio_to_no_client"] == pytest.approx(
+            r["pairs_per_s"] / report["no_client"]["pairs_per_s"], abs=0.001
+        )
+        got = r["received"]
+        assert got["clients"] == r["clients"] and positive(got["mb_per_s"])
+        latency = got["scan_latency_ms"]
+        # trigger to arrival: the stamps are wall-clock times, so a few ms to seconds
+        assert latency["count"] > 0 and 0 < latency["p50"] <= latency["p99"] < 60_000
+    assert report["meets_goal"] == all(
+        r["ratio_to_no_client"] >= 0.95 for r in report["with_clients"]
+    )
