@@ -409,7 +409,9 @@ class FoxgloveBridge:
         #: behind and lost its oldest messages (the SDK does not count them singly)
         self.overflows: Counter[str] = Counter()
         self._notices = _OverflowNotices(self.overflows)
-        logging.getLogger(OVERFLOW_LOGGER).addHandler(self._notices)
+        notices = logging.getLogger(OVERFLOW_LOGGER)
+        notices.setLevel(logging.INFO)  # whatever the service logs, these are counted
+        notices.addHandler(self._notices)
 
     @property
     def url(self) -> str:

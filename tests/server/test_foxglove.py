@@ -283,3 +283,44 @@ def test_the_layout_shows_channels_the_service_has(service: tuple[Service, str])
             assert isinstance(value, dict) and key in value, path
             value = value[key]
         assert value is None or isinstance(value, int | float), path
+
+
+def test_a_client_that_falls_behind_is_counted() -> None:
+    """The server's outbox for a client that never reads fills; the SDK drops
+    that client's oldest messages and says so, and the bridge counts it."""
+    import websockets
+    from foxglove.messages import RawImage
+
+    bridge = FoxgloveBridge(port=0, backlog=8)
+    try:
+        from foxglove.channels import RawImageChannel
+
+        big = RawImageChannel("/load/big", context=bridge.context)
+        image = RawImage(
+            width=2000, height=1000, encoding="mono8", step=2000, data=bytes(2_000_000)
+        )
+
+        async def stall() -> None:
+            ws = await websockets.connect(
+                bridge.url, subprotocols=["foxglove.sdk.v1"], max_size=None, max_queue=1
+            )
+            channel = None
+            while channel is None:
+                doc = json.loads(await ws.recv())
+                if doc.get("op") == "advertise":
+                    channel = doc["channels"][0]["id"]
+            sub = {"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channel}]}
+            await ws.send(json.dumps(sub))
+            while not big.has_sinks():
+                await asyncio.sleep(0.01)
+            deadline = asyncio.get_running_loop().time() + 60
+            while not bridge.overflows and asyncio.get_running_loop().time() < deadline:
+                big.log(image)  # the client reads nothing meanwhile
+                await asyncio.sleep(0.002)
+            await ws.close()
+
+        run(stall())
+        (client, notices), *_ = bridge.overflows.items()
+        assert client.startswith("127.0.0.1:") and notices >= 1
+    finally:
+        bridge.close()
