@@ -32,6 +32,7 @@ from typing import Any
 import cv2
 import numpy as np
 import yaml
+from rigsync.drivers import yaml12
 from rigsync.drivers.zed_modes import ZED_MODES
 
 from .model import StereoCalibration
@@ -519,7 +520,7 @@ def read_yaml(path: Path) -> Any:
     """A YAML file's content; a missing or unparsable file raises
     CalibrationFileError naming the file."""
     try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
+        return yaml12.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise CalibrationFileError(path, None, "file not found") from None
     except yaml.YAMLError as exc:

@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 import numpy as np
 import yaml
+from rigsync.drivers import yaml12
 from rigsync.drivers.families import CalibrationSource
 from rigsync.drivers.version import version
 
@@ -28,6 +29,7 @@ from .formats import (
     atomic_write_text,
     read_yaml,
 )
+from .geometry import CalibrationGeometryError, check_geometry
 from .model import StereoCalibration
 
 __all__ = [
@@ -167,6 +169,7 @@ def _coefficients(path: Path, doc: dict[str, Any], key: str) -> np.ndarray:
 
 Format = Literal["rigsync", "opencv", "ros", "zed"]
 _SNIFF_CHARS = 65536
+_MAX_BYTES = 16 << 20  # calibration files are kilobytes (the service's upload cap too)
 
 
 def detect_format(path: PathLike) -> Format:
@@ -182,7 +185,15 @@ def detect_format(path: PathLike) -> Format:
     """
     path = Path(path)
     if not path.is_file():
+        if path.is_dir():
+            raise CalibrationFileError(path, None, "is a folder, expected a calibration file")
+        if path.exists():  # /dev/null, a FIFO: never read, one could block forever
+            raise CalibrationFileError(path, None, "not a regular file")
         raise CalibrationFileError(path, None, "file not found")
+    if path.stat().st_size > _MAX_BYTES:
+        raise CalibrationFileError(
+            path, None, f"is {path.stat().st_size} bytes, expected at most {_MAX_BYTES}"
+        )
     suffix = path.suffix.lower()
     if suffix == ".conf":
         return "zed"
@@ -196,7 +207,7 @@ def detect_format(path: PathLike) -> Format:
     if head.startswith(("%YAML:", "<?xml", "<opencv_storage>")) or "!!opencv-" in head:
         return "opencv"
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml12.safe_load(text)
     except yaml.YAMLError as exc:
         raise CalibrationFileError(path, None, f"not valid YAML: {exc}") from None
     if isinstance(doc, dict):
@@ -283,6 +294,23 @@ def load_any(
         paths = [Path(path_or_paths)]
     else:
         paths = [Path(p) for p in path_or_paths]
+    calib = _read_any(paths, given)
+    return checked(calib, " + ".join(map(str, paths)), given)
+
+
+def checked(
+    calib: StereoCalibration, where: PathLike, image_size: tuple[int, int] | None = None
+) -> StereoCalibration:
+    """``calib`` if it describes a real pair of cameras (:func:`check_geometry`),
+    else a :class:`CalibrationFileError` naming ``where`` and the field."""
+    try:
+        check_geometry(calib, image_size)
+    except CalibrationGeometryError as exc:
+        raise CalibrationFileError(os.fspath(where), exc.field, exc.message) from None
+    return calib
+
+
+def _read_any(paths: list[Path], given: tuple[int, int] | None) -> StereoCalibration:
     if len(paths) == 2:
         return _load_two(paths[0], paths[1], given)
     if len(paths) != 1:
@@ -365,7 +393,8 @@ def load_source(source: CalibrationSource) -> StereoCalibration:
         return load_any(source.path, image_size=source.image_size)
     if source.kind == "geometry":
         assert source.geometry is not None
-        return StereoCalibration.of_geometry(source.geometry, source=source.description)
+        calib = StereoCalibration.of_geometry(source.geometry, source=source.description)
+        return checked(calib, source.description, source.image_size)
     if source.kind == "factory":
         if source.path is None:
             raise ValueError(
@@ -374,5 +403,5 @@ def load_source(source: CalibrationSource) -> StereoCalibration:
             )
         calib = formats.read_zed_conf(source.path, source.image_size)
         calib.meta["source"] = source.description
-        return calib
+        return checked(calib, source.path, source.image_size)
     raise ValueError(f"{source.description}: unknown calibration source kind {source.kind!r}")

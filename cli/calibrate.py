@@ -30,8 +30,9 @@ from rigsync.calibration.review import compare, preview_image
 from rigsync.calibration.stereo import CalibrationReport, ViewPair
 from rigsync.calibration.stereo import calibrate as run_calibration
 
-from .console import fail, line, print_json, warn
+from .console import fail, line, print_json, table_console, warn
 from .files import ImageReadError, calibration_or_fail, expand_glob, pair_or_fail, read_image
+from .paths import input_file, output_file
 
 err = Console(stderr=True)  # progress bars only: never user text
 
@@ -136,7 +137,9 @@ def guided_capture(
     url: str, rig: str, board: BoardSpec, wanted: int, timeout_s: float, quiet: bool
 ) -> tuple[list[ViewPair], list[tuple], tuple[int, int]]:
     """Collect ``wanted`` distinct board views from a running rig, telling the
-    person where the board has not been yet."""
+    person where the board has not been yet, and every :data:`STATUS_S` what
+    the rig shows (pairs looked at, boards found, views kept), so a board that
+    is not in view is known in seconds, not at the timeout."""
     import httpx
 
     views: list[ViewPair] = []
@@ -146,8 +149,14 @@ def guided_capture(
     last_seq = None
     deadline = time.monotonic() + timeout_s
     endpoint = f"{url.rstrip('/')}/rigs/{rig}/images/pair/latest"
+    seen = boards = 0
+    next_status = time.monotonic() + STATUS_S
     with httpx.Client(timeout=5.0) as client:
+        kind = _rig_kind(client, url, rig)
         while len(views) < wanted and time.monotonic() < deadline:
+            if not quiet and time.monotonic() >= next_status:
+                next_status = time.monotonic() + STATUS_S
+                line(_status(rig, kind, board, seen, boards, len(views), wanted, cover), err=True)
             try:
                 resp = client.get(endpoint)
             except httpx.TransportError as exc:
@@ -165,6 +174,7 @@ def guided_capture(
             pair = cv2.imdecode(np.frombuffer(resp.content, np.uint8), cv2.IMREAD_GRAYSCALE)
             if pair is None:  # not an image: the next answer may be
                 continue
+            seen += 1
             half = pair.shape[1] // 2
             left, right = pair[:, :half], pair[:, half:]
             size = (half, pair.shape[0])
@@ -174,6 +184,7 @@ def guided_capture(
             dr = detect(right, board)
             if not dr.found or dr.corners is None:
                 continue
+            boards += 1
             cover = cover or Coverage(size)
             if not cover.add(dl.corners):
                 continue  # too like a view we have
@@ -184,6 +195,45 @@ def guided_capture(
     if size is None:
         raise fail(f"no images from rig {rig!r} at {url} within {timeout_s:g} s")
     return views, images, size
+
+
+STATUS_S = 3.0  # how often guided capture says what it sees
+
+
+def _rig_kind(client: Any, url: str, rig: str) -> str | None:
+    """The rig's kind (``sim``...), for the hint on how to show it a board."""
+    try:
+        resp = client.get(f"{url.rstrip('/')}/rigs/{rig}")
+    except Exception:  # the capture loop reports an unreachable service
+        return None
+    return resp.json().get("kind") if resp.status_code == 200 else None
+
+
+def _status(
+    rig: str,
+    kind: str | None,
+    board: BoardSpec,
+    seen: int,
+    boards: int,
+    views: int,
+    wanted: int,
+    cover: Coverage | None,
+) -> str:
+    """One line: what the capture has seen so far, and what to do about it."""
+    text = (
+        f"looking: {seen} pairs from rig {rig!r}, a {board.cols}x{board.rows} board in "
+        f"both views of {boards}, {views}/{wanted} views kept"
+    )
+    if cover is not None and cover.signatures:
+        return f"{text}; {cover.hint()}"
+    if seen == 0:
+        return f"{text}; no pair yet (is the rig running?)"
+    if kind == "sim":
+        return (
+            f"{text}; the sim rig shows a board only when its config asks for one: "
+            "sim: {board: {hold_s: 1.0}}"
+        )
+    return f"{text}; hold the board where both cameras see all of it"
 
 
 # -- output ------------------------------------------------------------------------------------
@@ -198,7 +248,7 @@ def _preview(path: Path, calib: StereoCalibration, alpha: float, images: list[tu
 
 
 def _table(report: CalibrationReport, output: Path, diff: dict[str, float] | None) -> None:
-    out = Console()
+    out = table_console()
     t = Table(title=escape(f"stereo calibration -> {output}"), show_header=False)
     t.add_column("figure")
     t.add_column("value", justify="right")
@@ -267,7 +317,10 @@ def write(calib: StereoCalibration, path: Path, fmt: str, option: str) -> list[P
 
 
 def calibrate(
-    output: Annotated[Path, typer.Option("--output", "-o", help="Calibration file to write.")],
+    output: Annotated[
+        Path,
+        typer.Option("--output", "-o", help="Calibration file to write.", callback=output_file),
+    ],
     board: Annotated[str, typer.Option(help="Inner corners COLSxROWS, e.g. 9x6.")],
     square: Annotated[float, typer.Option(help="Square size in metres.", min=1e-4)],
     left: Annotated[str | None, typer.Option(help="Glob of left images.")] = None,
@@ -293,7 +346,8 @@ def calibrate(
         ),
     ] = 0.0,
     preview: Annotated[
-        Path | None, typer.Option(help="Write the rectified pair with row lines.")
+        Path | None,
+        typer.Option(help="Write the rectified pair with row lines.", callback=output_file),
     ] = None,
     compare_with: Annotated[
         Path | None,
@@ -356,15 +410,25 @@ def calibrate(
         _table(report, output, diff)
 
 
+def _pixels(param: typer.CallbackParam, value: int | None) -> int | None:
+    """typer callback: an image side, refused in the commands' own words (click's
+    range check names neither the value nor the unit)."""
+    if value is not None and value < 1:
+        raise fail(f"--{param.name} {value}: expected a whole number of pixels, at least 1")
+    return value
+
+
 def convert_calib(
     source: Annotated[Path, typer.Argument(help="Calibration in any format rigsync reads.")],
-    dest: Annotated[Path, typer.Argument(help="Where to write it.")],
+    dest: Annotated[Path, typer.Argument(help="Where to write it.", callback=output_file)],
     to: Annotated[CalibFormat, typer.Option(help="Format to write.")],
     width: Annotated[
-        int | None, typer.Option(help="Image width, for files without a size.")
+        int | None,
+        typer.Option(help="Image width, for files without a size.", callback=_pixels),
     ] = None,
     height: Annotated[
-        int | None, typer.Option(help="Image height, for files without a size.")
+        int | None,
+        typer.Option(help="Image height, for files without a size.", callback=_pixels),
     ] = None,
 ) -> None:
     """Convert a calibration between rigsync, OpenCV (stereo_calib) and ROS camera_info."""
@@ -378,11 +442,15 @@ def convert_calib(
 
 
 def fit_range(
-    points: Annotated[Path, typer.Option(help="CSV with columns disparity, range_m.")],
+    points: Annotated[
+        Path, typer.Option(help="CSV with columns disparity, range_m.", callback=input_file)
+    ],
     model: Annotated[
         CurveModel, typer.Option(help="inverse: z = a/(d - d0); double_exp: a·e^(b·d) + c·e^(d·d).")
     ],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Curve file to write.")],
+    output: Annotated[
+        Path, typer.Option("--output", "-o", help="Curve file to write.", callback=output_file)
+    ],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Fit a disparity -> range curve to reference points, for rigs without metric calibration."""
@@ -408,7 +476,7 @@ def fit_range(
         t.add_column(col, justify="right")
     for di, zi, ri in zip(d, z, curve.residuals_m, strict=True):
         t.add_row(f"{di:g}", f"{zi:.3f}", f"{zi - ri:.3f}", f"{ri:+.3f}")
-    Console().print(t)
+    table_console().print(t)
     line(
         ", ".join(f"{k} = {v:.6g}" for k, v in curve.params_by_name().items())
         + f"; rms {curve.rms_m:.3f} m"
@@ -417,9 +485,18 @@ def fit_range(
 
 def autorect(
     calib: Annotated[Path, typer.Option(help="Calibration to correct (any format).")],
-    left: Annotated[Path, typer.Option(help="Left raw image of the rig as it is now.")],
-    right: Annotated[Path, typer.Option(help="Right raw image, taken with the left one.")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Corrected calibration to write.")],
+    left: Annotated[
+        Path, typer.Option(help="Left raw image of the rig as it is now.", callback=input_file)
+    ],
+    right: Annotated[
+        Path, typer.Option(help="Right raw image, taken with the left one.", callback=input_file)
+    ],
+    output: Annotated[
+        Path,
+        typer.Option(
+            "--output", "-o", help="Corrected calibration to write.", callback=output_file
+        ),
+    ],
     to: Annotated[CalibFormat, typer.Option(help="Format to write.")] = CalibFormat.rigsync,
     alpha: Annotated[
         float, typer.Option(help="stereoRectify alpha of the rig.", min=0.0, max=1.0)
@@ -468,9 +545,14 @@ calibration_app = typer.Typer(
 @calibration_app.command("export")
 def export(
     rig: Annotated[str, typer.Option(help="Rig name: 'sim' is the built-in sim rig.")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Where to write it.")],
+    output: Annotated[
+        Path, typer.Option("--output", "-o", help="Where to write it.", callback=output_file)
+    ],
     config: Annotated[
-        Path | None, typer.Option(help="Rig config holding --rig (default: the built-in one).")
+        Path | None,
+        typer.Option(
+            help="Rig config holding --rig (default: the built-in one).", callback=input_file
+        ),
     ] = None,
     to: Annotated[CalibFormat, typer.Option(help="Format to write.")] = CalibFormat.rigsync,
 ) -> None:

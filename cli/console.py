@@ -10,9 +10,21 @@ what is meant for eyes only: tables and progress bars.
 from __future__ import annotations
 
 import json
+import sys
 from typing import Any
 
 import typer
+from rich.console import Console
+
+#: a table piped to a file or another program is as wide as its columns need,
+#: not cut at the 80 columns rich assumes without a terminal
+PIPED_WIDTH = 1000
+
+
+def table_console() -> Console:
+    """The console tables go to on stdout: the terminal's width on a terminal,
+    the table's own width when piped."""
+    return Console() if sys.stdout.isatty() else Console(width=PIPED_WIDTH)
 
 
 def fail(message: str) -> typer.Exit:

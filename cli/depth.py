@@ -120,6 +120,8 @@ def depth(
     disparity.png (JET) and .npy, depth.png (16-bit mm) and .npy (float32 m),
     scans.json and obstacles.json into --out."""
     check_out_folder(out)
+    if rig is not None and config is None:
+        raise fail(f"--rig {rig}: names a rig of --config, and no --config was given")
     chosen = _rig_of(config, rig) if config is not None else None
     images = pair_or_fail(left, right)
     try:

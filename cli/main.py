@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import logging
+import signal
 import socket
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rigsync.drivers.version import version as _version
-from rigsync.rig.config import ConfigError, ConfigFile, RigConfig, load_config
+from rigsync.rig.config import (
+    ConfigError,
+    ConfigFile,
+    RigConfig,
+    calibration_issues,
+    load_config,
+)
 
 from . import calibrate as calibrate_cli
 from . import depth as depth_cli
@@ -19,6 +26,7 @@ from . import sweep as sweep_cli
 from . import trigger as trigger_cli
 from . import udev as udev_cli
 from .console import fail, fail_lines, line, print_json, warn
+from .paths import input_file
 
 app = typer.Typer(
     name="rigsync",
@@ -31,7 +39,10 @@ app = typer.Typer(
 )
 
 ConfigArg = Annotated[
-    Path, typer.Argument(help="Rig config file (YAML with a list of rigs).", show_default=False)
+    Path,
+    typer.Argument(
+        help="Rig config file (YAML with a list of rigs).", show_default=False, callback=input_file
+    ),
 ]
 
 
@@ -156,17 +167,25 @@ def serve(
     if token.generated:  # once: later starts read it from the file
         line(f"token (changing rigs needs 'Authorization: Bearer <token>'): {token.value}")
         line(f"  kept in {token.path} (mode 0600); RIGSYNC_TOKEN or service.token replace it")
-    from rigsync.server.streams import WS_PROTOCOL
+    from rigsync.server.serving import Server
+    from rigsync.server.streams import WS_PROTOCOL, hub_of
 
-    # MJPEG and event streams never end by themselves: give them 5 s at shutdown
-    uvicorn.run(
-        application,
-        host=host,
-        port=port,
-        log_level=level,
-        ws=WS_PROTOCOL or "auto",
-        timeout_graceful_shutdown=5,
+    server = Server(
+        uvicorn.Config(
+            application,
+            host=host,
+            port=port,
+            log_level=level,
+            ws=WS_PROTOCOL or "auto",
+            timeout_graceful_shutdown=5,  # a last resort: streams end on the signal
+        ),
+        on_exit=hub_of(application).shutdown.begin,
     )
+    # SIGINT and SIGTERM both stop the service and exit 0: uvicorn gives a caught
+    # signal to the handler that was there before it, after its shutdown
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: None)
+    server.run()
 
 
 @app.command("check-config")
@@ -174,6 +193,9 @@ def check_config(file: ConfigArg) -> None:
     """Validate a rig config: every problem as FILE:LINE: path: message (exit 2),
     or one line per rig when it is valid."""
     cfg = _load_or_exit(file)
+    problems = calibration_issues(cfg, file)
+    if problems:
+        raise fail_lines([issue.format(str(file)) for issue in problems])
     for rig in cfg.rigs:
         line(_describe(rig))
 

@@ -28,6 +28,7 @@ from rigsync.depth.odometry import (
 
 from .console import fail, line, print_json
 from .files import ImageReadError, calibration_or_fail, expand_glob, pair_or_fail, read_image
+from .paths import output_file
 
 err = Console(stderr=True)  # the progress bar only: never user text
 
@@ -101,7 +102,8 @@ def odometry(
     ] = "optical",
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     plot: Annotated[
-        Path | None, typer.Option(help="Write a top-view trajectory plot (PNG) here.")
+        Path | None,
+        typer.Option(help="Write a top-view trajectory plot (PNG) here.", callback=output_file),
     ] = None,
 ) -> None:
     """The left camera's path through a recorded stereo sequence, relative to its

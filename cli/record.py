@@ -13,6 +13,7 @@ from rigsync.rig.recording import COMPRESSIONS, McapSink, RecordingError
 from rigsync.rig.ros2 import DEFAULT_TOPICS, RESULT_TOPICS
 
 from .console import fail, fail_lines, line, print_json
+from .paths import output_file
 
 #: how long a rig may go without a new pair before the recording gives up
 NO_PAIR_S = 60.0
@@ -52,7 +53,9 @@ def _topics(values: list[str] | None) -> list[str]:
 
 
 def record(
-    out: Annotated[Path, typer.Option("-o", "--out", help="The MCAP file to write.")],
+    out: Annotated[
+        Path, typer.Option("-o", "--out", help="The MCAP file to write.", callback=output_file)
+    ],
     config: Annotated[
         Path | None, typer.Option(help="Rig config file (default: the built-in sim rig).")
     ] = None,

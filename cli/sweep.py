@@ -48,12 +48,14 @@ from rigsync.depth.evaluate import (
     sweep,
 )
 from rigsync.depth.params import error_message, matcher_preset, uav_roi
+from rigsync.drivers import yaml12
 from rigsync.drivers.sim import SimConfig
 from rigsync.rig.config import kind_matcher_defaults
 
-from .console import fail, line, print_json
+from .console import fail, line, print_json, table_console
 from .depth import check_out_folder
 from .files import calibration_or_fail, pair_or_fail, read_pair
+from .paths import input_file, output_folder
 
 #: the service's longest ``?wait=true`` (routes.deps.WAIT_MAX_S, kept out of the CLI's imports)
 LIVE_WAIT_MAX_S = 30.0
@@ -100,7 +102,7 @@ def _sim_config(path: Path | None) -> SimConfig:
     if path is None:
         return SimConfig()
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+        doc = yaml12.safe_load(path.read_text(encoding="utf-8")) or {}
         return SimConfig.model_validate(doc)
     except OSError as exc:
         raise fail(f"--sim-config {path}: cannot read: {exc.strerror or exc}") from None
@@ -486,7 +488,7 @@ def _table(runs: Sequence[Run], grid: dict[str, list[Any]], title: str) -> None:
             _pct(m.get("noise")),
             _pct(m.get("density", m.get("valid_fraction"))),
         )
-    Console(width=160).print(t)
+    table_console().print(t)
 
 
 # -- the commands --------------------------------------------------------------------------
@@ -497,7 +499,12 @@ def sweep_command(
         list[str],
         typer.Option(help="name=v1,v2,... of a matcher key; repeat for more keys (all combined)."),
     ],
-    out: Annotated[Path, typer.Option(help="Folder for sweep.json, sweep.csv and the plots.")],
+    out: Annotated[
+        Path,
+        typer.Option(
+            help="Folder for sweep.json, sweep.csv and the plots.", callback=output_folder
+        ),
+    ],
     rig: Annotated[
         str | None,
         typer.Option(
@@ -535,11 +542,18 @@ def sweep_command(
         ),
     ] = 10.0,
     calib: Annotated[Path | None, typer.Option(help="Calibration file of --left/--right.")] = None,
-    left: Annotated[Path | None, typer.Option(help="Left (raw) image.")] = None,
-    right: Annotated[Path | None, typer.Option(help="Right (raw) image.")] = None,
+    left: Annotated[
+        Path | None, typer.Option(help="Left (raw) image.", callback=input_file)
+    ] = None,
+    right: Annotated[
+        Path | None, typer.Option(help="Right (raw) image.", callback=input_file)
+    ] = None,
     truth: Annotated[
         Path | None,
-        typer.Option(help="Truth in the rectified left frame: .pfm, .npy or 16-bit .png."),
+        typer.Option(
+            help="Truth in the rectified left frame: .pfm, .npy or 16-bit .png.",
+            callback=input_file,
+        ),
     ] = None,
     truth_kind: Annotated[
         str, typer.Option(help="What --truth holds: disparity (px) or depth (m).")
@@ -549,11 +563,15 @@ def sweep_command(
         typer.Option(help="Value of one count of a 16-bit PNG truth (default 1/256 px, 0.001 m)."),
     ] = None,
     mask: Annotated[
-        Path | None, typer.Option(help="Evaluate only where this image is > 0.")
+        Path | None,
+        typer.Option(help="Evaluate only where this image is > 0.", callback=input_file),
     ] = None,
     reference: Annotated[
         Path | None,
-        typer.Option(help="CSV u,v,distance_m[,w,h][,label]: measured distances of regions."),
+        typer.Option(
+            help="CSV u,v,distance_m[,w,h][,label]: measured distances of regions.",
+            callback=input_file,
+        ),
     ] = None,
     repeat: Annotated[int, typer.Option(help="Timed passes per combination (median).", min=1)] = 10,
     roi: Annotated[
@@ -561,7 +579,10 @@ def sweep_command(
         typer.Option(help="uav, full or x,y,w,h (default: uav for the sim, full for files)."),
     ] = None,
     sim_config: Annotated[
-        Path | None, typer.Option(help="YAML of the sim: block for --rig sim (scene, noise).")
+        Path | None,
+        typer.Option(
+            help="YAML of the sim: block for --rig sim (scene, noise).", callback=input_file
+        ),
     ] = None,
     right_gain: Annotated[
         float,
@@ -712,7 +733,8 @@ def evaluate_cloud(
     ] = "truth",
     seed: Annotated[int, typer.Option(help="Seed of the sampling and the injection.")] = 0,
     sim_config: Annotated[
-        Path | None, typer.Option(help="YAML of the sim: block (scene, noise).")
+        Path | None,
+        typer.Option(help="YAML of the sim: block (scene, noise).", callback=input_file),
     ] = None,
     width: Annotated[int, typer.Option(help="Image width.", min=64)] = 752,
     height: Annotated[int, typer.Option(help="Image height.", min=48)] = 480,
@@ -757,7 +779,7 @@ def evaluate_cloud(
             _num(row["time_ms"], ".0f"),
             escape(", ".join(f"{k}={v}" for k, v in row["params"].items())),
         )
-    Console(width=160).print(t)
+    table_console().print(t)
 
 
 def register(app: typer.Typer) -> None:

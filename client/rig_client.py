@@ -9,11 +9,12 @@ caller sees what the service said rather than a bare status line.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
-from collections.abc import AsyncIterator, Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Generic, TypeVar
 from urllib.parse import quote, urlsplit, urlunsplit
 
 import cv2
@@ -21,6 +22,9 @@ import httpx
 import numpy as np
 
 TOPICS = ("scans", "health", "obstacles")
+NORMAL_CLOSE = (1000, 1001, 1012)  # 1012: the service is stopping
+
+T = TypeVar("T")
 
 
 class RigClientError(Exception):
@@ -157,21 +161,121 @@ class RigClient:
         path = parts.path.rstrip("/") + f"{self._rig(rig)}/ws"
         return urlunsplit((scheme, parts.netloc, path, "", ""))
 
-    async def stream(
+    def stream(
         self, rig: str, topics: Iterable[str] = ("scans",), decimation: int = 1
-    ) -> AsyncIterator[StreamMessage]:
+    ) -> MessageStream[StreamMessage]:
         """Messages of ``topics`` (scans, health, obstacles) as the rig
         publishes them, every ``decimation``-th pair; ends when the service
-        closes the stream normally, raises :class:`RigClientError` otherwise."""
-        import websockets
-        from websockets.exceptions import ConnectionClosed, InvalidStatus
-
-        wanted = list(topics)
+        closes the stream normally (the rig removed, the service stopping),
+        raises :class:`RigClientError` otherwise. ``async for`` it, or
+        ``async with`` it to close the connection at a ``break``."""
         headers = {"Authorization": f"Bearer {self.token}"} if self.token else None
-        what = f"WebSocket {self._rig(rig)}/ws"
+        return MessageStream(
+            self._ws_url(rig),
+            headers,
+            list(topics),
+            decimation,
+            self.timeout_s,
+            f"WebSocket {self._rig(rig)}/ws",
+            lambda msg: msg,
+        )
+
+    def stream_scans(self, rig: str, decimation: int = 1) -> MessageStream[dict[str, Any]]:
+        """Each new pair's scans, as :meth:`scans` returns them (see :meth:`stream`)."""
+        stream = self.stream(rig, ("scans",), decimation)
+        return MessageStream(
+            stream.url,
+            stream.headers,
+            stream.topics,
+            decimation,
+            self.timeout_s,
+            stream.what,
+            lambda msg: msg.data,
+        )
+
+
+class MessageStream(Generic[T]):
+    """One WebSocket subscription: an async iterator, and an async context
+    manager that closes it.
+
+    A class rather than an async generator on purpose: ``break`` out of
+    ``async for`` over a generator left it (and websockets' own generators
+    inside it) to asyncio's shutdown, which closed them all at once and
+    logged "aclose(): asynchronous generator is already running". This holds
+    no suspended frame; the connection is closed by :meth:`aclose` (or at the
+    end of ``async with``), or when the service ends the stream."""
+
+    def __init__(
+        self,
+        url: str,
+        headers: dict[str, str] | None,
+        topics: list[str],
+        decimation: int,
+        timeout_s: float,
+        what: str,
+        convert: Callable[[StreamMessage], T],
+    ) -> None:
+        self.url, self.headers, self.topics, self.what = url, headers, topics, what
+        self._decimation, self._timeout_s, self._convert = decimation, timeout_s, convert
+        self._conn: Any = None
+        self._ended = False
+
+    def __aiter__(self) -> MessageStream[T]:
+        return self
+
+    async def __aenter__(self) -> MessageStream[T]:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        """Close the connection (idempotent); the iteration then ends."""
+        self._ended = True
+        conn, self._conn = self._conn, None
+        if conn is not None:
+            await conn.close()
+
+    def __del__(self) -> None:
+        # dropped at a plain ``break``: close the socket (no closing handshake
+        # can be awaited here), rather than leave it to the loop's end
+        conn = self._conn
+        if conn is not None:
+            with contextlib.suppress(Exception):
+                conn.transport.close()
+
+    async def __anext__(self) -> T:
+        from websockets.exceptions import ConnectionClosed
+
+        if self._ended:
+            raise StopAsyncIteration
+        if self._conn is None:
+            self._conn = await self._open()
+        try:
+            while True:
+                msg = StreamMessage.parse(await self._conn.recv())
+                if msg.topic == "error":
+                    raise RigClientError(1008, msg.data.get("detail", msg.data), self.what)
+                if msg.topic in self.topics:
+                    return self._convert(msg)
+        except ConnectionClosed as exc:
+            await self.aclose()
+            code = exc.rcvd.code if exc.rcvd is not None else 1006
+            if code in NORMAL_CLOSE:
+                raise StopAsyncIteration from None
+            reason = exc.rcvd.reason if exc.rcvd is not None else "connection lost"
+            raise RigClientError(code, reason, self.what) from None
+        except BaseException:
+            await self.aclose()
+            raise
+
+    async def _open(self) -> Any:
+        import websockets
+        from websockets.exceptions import InvalidStatus
+
         try:
             conn = await websockets.connect(
-                self._ws_url(rig), additional_headers=headers, open_timeout=self.timeout_s
+                self.url, additional_headers=self.headers, open_timeout=self._timeout_s
             )
         except InvalidStatus as exc:
             body = exc.response.body or b""
@@ -179,25 +283,12 @@ class RigClient:
                 detail = json.loads(body).get("detail", body.decode(errors="replace"))
             except (ValueError, AttributeError):
                 detail = body.decode(errors="replace") or exc.response.reason_phrase
-            raise RigClientError(exc.response.status_code, detail, what) from None
+            raise RigClientError(exc.response.status_code, detail, self.what) from None
         except (OSError, TimeoutError) as exc:
-            raise RigClientError(0, f"{type(exc).__name__}: {exc}", what) from exc
-        async with conn:
-            await conn.send(json.dumps({"topics": wanted, "decimation": decimation}))
-            try:
-                async for text in conn:
-                    msg = StreamMessage.parse(text)
-                    if msg.topic == "error":
-                        raise RigClientError(1008, msg.data.get("detail", msg.data), what)
-                    if msg.topic in wanted:
-                        yield msg
-            except ConnectionClosed as exc:
-                code = exc.rcvd.code if exc.rcvd is not None else 1006
-                if code not in (1000, 1001):
-                    reason = exc.rcvd.reason if exc.rcvd is not None else "connection lost"
-                    raise RigClientError(code, reason, what) from None
-
-    async def stream_scans(self, rig: str, decimation: int = 1) -> AsyncIterator[dict[str, Any]]:
-        """Each new pair's scans, as :meth:`scans` returns them."""
-        async for msg in self.stream(rig, ("scans",), decimation):
-            yield msg.data
+            raise RigClientError(0, f"{type(exc).__name__}: {exc}", self.what) from exc
+        try:
+            await conn.send(json.dumps({"topics": self.topics, "decimation": self._decimation}))
+        except BaseException:
+            await conn.close()
+            raise
+        return conn

@@ -34,6 +34,13 @@ def error_message(err: Mapping[str, Any]) -> str:
         return "unknown key"
     if kind == "missing":
         return "required key missing"
+    if kind in ("too_short", "too_long"):  # pydantic says "after validation"
+        ctx = err.get("ctx") or {}
+        n = ctx.get("min_length") if kind == "too_short" else ctx.get("max_length")
+        most = "least" if kind == "too_short" else "most"
+        items = "item" if n == 1 else "items"
+        got = len(value) if isinstance(value, list | tuple | str | dict) else value
+        return f"must have at {most} {n} {items}, got {got}: {value!r}"
     text = msg.replace("Input should be", "must be").replace("String should", "must")
     text = text.replace("List should", "must").replace("Tuple should", "must")
     text = text[0].lower() + text[1:] if text else text

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import stat
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +44,7 @@ from rigsync.depth.params import (
     matcher_preset,
     uav_roi,
 )
+from rigsync.drivers import yaml12
 from rigsync.drivers.config import RigFields, TriggerConfig
 from rigsync.drivers.families import config_models
 
@@ -319,6 +321,9 @@ class ServiceConfig(BaseModel):
     # web origins allowed to call the service from a browser (CORS), e.g. http://localhost:3000
     cors_origins: list[str] = Field(default_factory=list)
     max_upload_bytes: Annotated[int, Field(gt=0, le=1 << 30)] = 16 << 20  # calibration uploads
+    max_body_bytes: Annotated[int, Field(gt=0, le=1 << 30)] = 1 << 20  # every other body (JSON)
+    # a body that stops arriving is answered 408 after this long without a byte
+    body_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 10.0
     # where files named by a rig added over HTTP (POST /rigs: calibration, range_curve,
     # replay videos, parameter files) must lie; relative to the config file's folder.
     # None: the config file's folder. The config file itself may name files anywhere.
@@ -675,11 +680,29 @@ def resolve_paths(config: ConfigFile, base_dir: Path) -> None:
             rig.range_curve = base_dir / rig.range_curve
 
 
+MAX_CONFIG_BYTES = 16 << 20  # a rig config is kilobytes; anything this large is not one
+
+
 def _read_text(path: Path) -> str:
     """The file's text; a file that is not UTF-8 text (an image, a binary) is
     refused with the line and offset of the first byte that is not."""
     name = str(path)
     try:
+        st = path.stat()
+        if not stat.S_ISREG(st.st_mode):  # a FIFO or /dev/zero would be read forever
+            what = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+            raise ConfigError(
+                name, [ConfigIssue("", None, f"is {what}, expected a YAML rig config")]
+            )
+        if st.st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(
+                name,
+                [
+                    ConfigIssue(
+                        "", None, f"is {st.st_size} bytes, expected at most {MAX_CONFIG_BYTES}"
+                    )
+                ],
+            )
         raw = path.read_bytes()
     except OSError as exc:
         raise ConfigError(
@@ -709,7 +732,7 @@ def _parse(name: str, text: str) -> tuple[yaml.Node | None, Any]:
         return ConfigError(name, [ConfigIssue("", line, " ".join(message.split()))])
 
     try:
-        return yaml.compose(text, Loader=yaml.SafeLoader), yaml.safe_load(text)
+        return yaml12.compose(text), yaml12.safe_load(text)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark
         raise refuse(mark.line + 1 if mark else None, f"invalid YAML: {exc.problem}") from None
@@ -747,3 +770,26 @@ def load_config(path: Path | str) -> ConfigFile:
     assert config is not None
     resolve_paths(config, path.parent)
     return config
+
+
+def calibration_issues(config: ConfigFile, path: Path | None = None) -> list[ConfigIssue]:
+    """Each rig's calibration file (paths resolved) read as the rig will read it,
+    at the cameras' size and through the one geometric check
+    (``calibration.geometry``): what ``check-config`` adds to the document's
+    own checks, so that a config it passes does not fail a rig at its start."""
+    from rigsync.calibration.io import load_any
+
+    positions: dict[tuple[Any, ...], int] = {}
+    if path is not None:  # the file ``config`` was loaded from: for the lines
+        node = yaml12.compose(_read_text(path))
+        positions = _positions(node)[0] if node is not None else {}
+    issues = []
+    for i, rig in enumerate(config.rigs):
+        if rig.calibration is None:
+            continue
+        try:
+            load_any(rig.calibration, image_size=rig.image_size)
+        except ValueError as exc:
+            loc = ("rigs", i, "calibration")
+            issues.append(ConfigIssue(_dotted(loc), positions.get(loc), str(exc)))
+    return issues

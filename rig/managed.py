@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 from rigsync.calibration.autorect import RowAlignment, correct_rotation, row_alignment
+from rigsync.calibration.geometry import check_geometry
 from rigsync.calibration.io import load_source
 from rigsync.calibration.model import StereoCalibration
 from rigsync.calibration.range_curve import load_range_curve
@@ -942,7 +943,10 @@ class ManagedRig:
         """Use ``calibration`` from the next pair on: each worker swaps its
         pipeline (new rectification maps) before its next pair. ``uploaded``
         (a calibration given through the service) also outlives a stop and
-        start of the rig, instead of the config's calibration source."""
+        start of the rig, instead of the config's calibration source.  An
+        impossible one (:func:`check_geometry`) raises ``ValueError`` and the rig
+        keeps the calibration it has."""
+        check_geometry(calibration)
         with self._manage_lock:
             if uploaded:
                 self._uploaded = calibration

@@ -8,13 +8,15 @@ words (``cameras.exposure_ms: must be greater than 0, got -1``). With
 started with: the file's own document is changed (only the keys that
 changed, so defaults stay implicit), checked again as a whole file, and
 written atomically (temporary file, fsync, rename) after its previous
-content was kept as ``FILE.bak``. YAML comments do not survive the rewrite;
-the backup keeps them.
+content was kept as ``FILE.bak``. The file is edited as a round trip
+(ruamel.yaml): its comments, key order, block or flow style, quoting and
+indentation stay as they were; only the changed values differ.
 """
 
 from __future__ import annotations
 
 import copy
+import io
 import logging
 import stat
 import threading
@@ -26,7 +28,11 @@ from typing import Any
 import yaml
 from pydantic import BaseModel
 from rigsync.calibration.formats import atomic_write_text
+from rigsync.drivers import yaml12
 from rigsync.drivers.config import TriggerConfig
+from ruamel.yaml import YAML
+from ruamel.yaml.error import YAMLError as RoundTripError
+from ruamel.yaml.util import load_yaml_guess_indent
 
 from .config import ConfigError, ConfigIssue, SinkConfig, _RigBase, load_config, resolve_paths
 from .config import validate_document as _validate_document
@@ -385,18 +391,24 @@ def update_file(path: Path | None, change: Callable[[dict[str, Any]], None]) -> 
     with _write_lock:
         try:
             before = path.read_text(encoding="utf-8")
-            data = yaml.safe_load(before)
-        except (OSError, yaml.YAMLError, UnicodeDecodeError) as exc:
+            data, indent, dash_offset = load_yaml_guess_indent(before, yaml=_round_trip())
+            mapping_indent = _mapping_indent(before) or indent
+        except (OSError, RoundTripError, UnicodeDecodeError) as exc:
             raise PersistError(
                 [Problem("persist", f"{path}: cannot read it back: {exc}")]
             ) from None
         if not isinstance(data, dict):
             raise PersistError([Problem("persist", f"{path}: expected a mapping with 'rigs'")])
         change(data)
-        _, issues = _validate_document(data, None, path.parent)
+        text = _round_trip_text(
+            data, mapping_indent, indent, dash_offset, keep_newline=before.endswith("\n")
+        )
+        try:  # checked as the next start reads it
+            issues = _validate_document(yaml12.safe_load(text), None, path.parent)[1]
+        except yaml.YAMLError as exc:
+            issues = [ConfigIssue("persist", None, f"the rewritten file does not read: {exc}")]
         if issues:
             raise PersistError([Problem(i.path or "persist", i.message) for i in issues])
-        text = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, allow_unicode=True)
         backup = path.with_name(path.name + ".bak")
         try:
             atomic_write_text(backup, before)
@@ -414,6 +426,50 @@ def update_file(path: Path | None, change: Callable[[dict[str, Any]], None]) -> 
     return backup
 
 
+def _round_trip() -> YAML:
+    """ruamel.yaml's round trip, which keeps comments, key order, flow or block
+    style and (told at load) quoting as they were."""
+    rt = YAML()
+    rt.preserve_quotes = True
+    rt.width = 4096  # long lines are not wrapped anew
+    return rt
+
+
+def _mapping_indent(text: str) -> int | None:
+    """How far the file indents a mapping inside a mapping (``scan:`` then
+    ``range_max:``), which may differ from its sequences' indent (what
+    ruamel.yaml guesses); None where it nests none."""
+    previous: tuple[int, bool] | None = None  # (key column, key-only line)
+    for raw in text.splitlines():
+        content = raw.split(" #", 1)[0].rstrip()
+        if not content.strip() or content.lstrip().startswith("#"):
+            continue
+        stripped = content.lstrip()
+        column = len(content) - len(stripped)
+        dash = stripped.startswith("- ")
+        if previous is not None and previous[1] and not dash and column > previous[0]:
+            return column - previous[0]
+        key_column = column + (len(stripped) - len(stripped[1:].lstrip()) if dash else 0)
+        previous = (key_column, content.endswith(":"))
+    return None
+
+
+def _round_trip_text(
+    data: Any,
+    mapping_indent: int | None,
+    sequence_indent: int | None,
+    dash_offset: int | None,
+    keep_newline: bool,
+) -> str:
+    """The document as ruamel.yaml writes it back, indented as the file was."""
+    rt = _round_trip()
+    rt.indent(mapping=mapping_indent or 2, sequence=sequence_indent or 2, offset=dash_offset or 0)
+    out = io.StringIO()
+    rt.dump(data, out)
+    text = out.getvalue()
+    return text if keep_newline else text.rstrip("\n")
+
+
 def persist_block(
     path: Path | None, rig: str, block: str, values: dict[str, Any], base: dict[str, Any]
 ) -> Path:
@@ -423,7 +479,10 @@ def persist_block(
     def change(data: dict[str, Any]) -> None:
         entry = _rig_entry(data, rig, path)  # type: ignore[arg-type]
         current = entry.get(block)
-        entry[block] = {**(current if isinstance(current, dict) else base), **values}
+        if isinstance(current, dict):
+            current.update(values)  # in place: the block keeps its comments and style
+        else:
+            entry[block] = {**base, **values}
 
     return update_file(path, change)
 

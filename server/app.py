@@ -34,6 +34,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from . import routes
 from .auth import load_token, read_access
 from .encoding import EncodeCache, tune_malloc
+from .limits import BodyLimits
 from .metrics import RigMetrics
 from .streams import StreamHub
 
@@ -110,13 +111,25 @@ def create_app(config: ConfigFile | None = None, config_path: Path | None = None
     _add_error_handlers(app)
     _add_docs(app)
     _document_401(app)
+    # inside CORS, so that its refusals carry the CORS headers too
+    app.add_middleware(
+        BodyLimits,
+        max_body_bytes=service.max_body_bytes,
+        max_upload_bytes=service.max_upload_bytes,
+        body_timeout_s=service.body_timeout_s,
+    )
     if service.cors_origins:
         app.add_middleware(
             CORSMiddleware,
             allow_origins=service.cors_origins,
             allow_methods=["GET", "HEAD", "POST", "PUT", "PATCH", "DELETE"],
             allow_headers=["Authorization", "Content-Type"],
-            expose_headers=["X-Rigsync-Seq", "X-Rigsync-Stamp-Ns", "X-Rigsync-Age-Ms"],
+            expose_headers=[
+                "X-Rigsync-Seq",
+                "X-Rigsync-Stamp-Ns",
+                "X-Rigsync-Age-Ms",
+                "X-Rigsync-Stale",
+            ],
         )
     app.add_middleware(HeadAsGet)
     return app

@@ -20,6 +20,7 @@ not stall the event loop that serves everyone else.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import logging
 import threading
@@ -31,6 +32,8 @@ from typing import Any
 
 from rigsync.rig.managed import ManagedRig, RigResult
 from rigsync.rig.manager import RigManager
+
+from .shutdown import Shutdown
 
 log = logging.getLogger(__name__)
 
@@ -59,18 +62,28 @@ class Subscriber:
     paused: bool = False
     _queue: deque[RigResult] = field(default_factory=deque)
     _ready: asyncio.Event = field(default_factory=asyncio.Event)
+    #: the service is stopping: nothing more comes, :meth:`get` ends the stream
+    ended: bool = False
 
     def pending(self) -> int:
         return len(self._queue)
 
     async def get(self, lock: threading.Lock) -> RigResult:
-        """The oldest pending result, waiting for one."""
+        """The oldest pending result, waiting for one; :class:`StreamEnded`
+        once the service stops."""
         while True:
             with lock:
+                if self.ended:
+                    raise StreamEnded(self.rig)
                 if self._queue:
                     return self._queue.popleft()
                 self._ready.clear()
             await self._ready.wait()
+
+
+class StreamEnded(LookupError):
+    """The service is stopping: a streaming client's stream ends (as it does
+    when its rig is removed)."""
 
 
 class RigStream:
@@ -79,6 +92,7 @@ class RigStream:
     def __init__(self, rig: ManagedRig) -> None:
         self.rig = rig
         self.name = rig.name
+        self.ended = False  # the service is stopping (:meth:`end`)
         self._lock = threading.Lock()  # subscribers and their queues
         self._subs: list[Subscriber] = []
         self._ids = itertools.count(1)
@@ -92,6 +106,23 @@ class RigStream:
     # -- the rig's publishing thread (this hub is an inline sink of the rig) ----------
     def close(self) -> None:
         """The rig is gone: nothing more comes (clients end on their own)."""
+
+    def end(self) -> None:
+        """The service is stopping: every client's stream ends now (from any thread)."""
+        with self._lock:
+            self.ended = True
+            for sub in self._subs:
+                sub.ended = True
+            loop = self._loop
+        if loop is not None:
+            with contextlib.suppress(RuntimeError):  # the loop has closed already
+                loop.call_soon_threadsafe(self._wake_all)
+
+    def _wake_all(self) -> None:
+        with self._lock:
+            subs = list(self._subs)
+        for sub in subs:
+            sub._ready.set()
 
     def write(self, latest: RigResult) -> None:
         """Quick and non-blocking: references onto bounded queues, one wake-up."""
@@ -143,6 +174,7 @@ class RigStream:
             raise ValueError(f"every and size must be at least 1, got {every} and {size}")
         sub = Subscriber(self.name, kind, size=size, every=every, id=next(self._ids))
         with self._lock:
+            sub.ended = self.ended
             self._loop = asyncio.get_running_loop()
             self._subs.append(sub)
         log.debug("rig %s: %s client %d subscribed", self.name, kind, sub.id)
@@ -216,11 +248,20 @@ class StreamHub:
     """The :class:`RigStream` of every rig of a manager, made on first use
     (so rigs added while the service runs stream too)."""
 
-    def __init__(self, manager: RigManager) -> None:
+    def __init__(self, manager: RigManager, shutdown: Shutdown | None = None) -> None:
         self.manager = manager
         self._streams: dict[str, RigStream] = {}
         self._lock = threading.Lock()
         self._gone: dict[str, tuple[int, int]] = {}  # drops of rigs replaced or removed
+        #: the service's stopping: every stream ends when it begins
+        self.shutdown = shutdown or Shutdown()
+        self.shutdown.on_begin.append(self._end)
+
+    def _end(self) -> None:
+        with self._lock:
+            streams = list(self._streams.values())
+        for stream in streams:
+            stream.end()
 
     def stream(self, rig: ManagedRig) -> RigStream:
         with self._lock:
@@ -233,6 +274,8 @@ class StreamHub:
                         delivered + found.delivered_total,
                     )
                 found = self._streams[rig.name] = RigStream(rig)
+                if self.shutdown.begun:
+                    found.end()
             return found
 
     def dropped_total(self, rig: str) -> int:

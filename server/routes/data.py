@@ -31,6 +31,7 @@ from ..encoding import (
     npy_bytes,
     ply_bytes,
 )
+from ..shutdown import Shutdown
 from .deps import (
     BINARY,
     ERRORS,
@@ -38,11 +39,13 @@ from .deps import (
     ChosenLatestDep,
     EncoderDep,
     RigDep,
+    ShutdownDep,
     TimeoutQuery,
     WaitQuery,
     errors,
     ok_body,
     pair_headers,
+    stopping,
 )
 
 router = APIRouter(prefix="/rigs/{rig}", tags=["data"])
@@ -126,7 +129,11 @@ def report_headers(report: ObstacleReport) -> dict[str, str]:
 
 
 async def obstacle_report(
-    rig: ManagedRig, wait: bool, after: int | None, timeout_s: float
+    rig: ManagedRig,
+    wait: bool,
+    after: int | None,
+    timeout_s: float,
+    shutdown: Shutdown | None = None,
 ) -> ObstacleReport:
     """The newest obstacle report (a first request waits for on-request
     clustering to give one), or with ``wait`` the next new one. Polls on the
@@ -151,7 +158,10 @@ async def obstacle_report(
             return report
         if loop.time() >= deadline:
             break
-        await asyncio.sleep(OBSTACLE_POLL_S)
+        if shutdown is None:
+            await asyncio.sleep(OBSTACLE_POLL_S)
+        elif await shutdown.wait(OBSTACLE_POLL_S):
+            raise stopping()
     if wait:
         raise HTTPException(
             504,
@@ -177,6 +187,7 @@ async def obstacle_report(
 )
 async def obstacles(
     rig: RigDep,
+    shutdown: ShutdownDep,
     wait: WaitQuery = False,
     after: AfterQuery = None,
     timeout_s: TimeoutQuery = 5.0,
@@ -186,7 +197,7 @@ async def obstacles(
     the rig clusters its newest pair in a thread of its own while clients ask,
     at most a quarter of a core and at most once per pair whatever the number
     of clients, unfiltered. Sequence numbers here are the report's pair's."""
-    report = await obstacle_report(rig, wait, after, timeout_s)
+    report = await obstacle_report(rig, wait, after, timeout_s, shutdown)
     latest = rig.latest
     nearest = report.obstacles[0] if report.obstacles else None
     age = report.age_s()
@@ -439,7 +450,11 @@ def pose_headers(rig: ManagedRig, pose: OdometryPose) -> dict[str, str]:
 
 
 async def odometry_pose(
-    rig: ManagedRig, wait: bool, after: int | None, timeout_s: float
+    rig: ManagedRig,
+    wait: bool,
+    after: int | None,
+    timeout_s: float,
+    shutdown: Shutdown | None = None,
 ) -> OdometryPose:
     """The newest pose, or with ``wait`` the next new one (503 while there is
     none, 504 when none came in time). Polls on the event loop, as obstacle
@@ -469,7 +484,10 @@ async def odometry_pose(
             return pose
         if loop.time() >= deadline:
             break
-        await asyncio.sleep(ODOMETRY_POLL_S)
+        if shutdown is None:
+            await asyncio.sleep(ODOMETRY_POLL_S)
+        elif await shutdown.wait(ODOMETRY_POLL_S):
+            raise stopping()
     raise HTTPException(
         504,
         f"no odometry pose of rig {rig.name!r} newer than seq {floor} within "
@@ -490,6 +508,7 @@ async def odometry_pose(
 )
 async def odometry_latest(
     rig: RigDep,
+    shutdown: ShutdownDep,
     frame: FrameQuery = None,
     wait: WaitQuery = False,
     after: AfterQuery = None,
@@ -500,7 +519,7 @@ async def odometry_latest(
     reset. Poses come from the rig's odometry thread, which tracks the
     newest pair whenever it is free: on a busy machine fewer pairs than the
     rig publishes (``GET /rigs/{rig}/odometry`` counts those skipped)."""
-    pose = await odometry_pose(rig, wait, after, timeout_s)
+    pose = await odometry_pose(rig, wait, after, timeout_s, shutdown)
     body = odometry_body(rig, pose, frame or rig.config.odometry.frame)
     return Response(
         json.dumps(body, separators=(",", ":")).encode(),

@@ -27,6 +27,8 @@ from rigsync.rig.manager import RigManager
 
 from ..auth import shown
 from ..encoding import EncodeCache, tune_malloc
+from ..shutdown import ServiceStopping, Shutdown
+from ..streams import hub_of
 
 log = logging.getLogger(__name__)
 
@@ -183,10 +185,11 @@ class NewResults:
     (``call_soon_threadsafe``), so the rig's publishing thread never waits
     for a client."""
 
-    def __init__(self) -> None:
+    def __init__(self, shutdown: Shutdown | None = None) -> None:
         self._lock = threading.Lock()
         self._waiters: dict[int, list[tuple[asyncio.AbstractEventLoop, asyncio.Future[None]]]] = {}
         self._hooked: set[int] = set()
+        self.shutdown = shutdown or Shutdown()
 
     def _published(self, rig: ManagedRig) -> None:
         with self._lock:
@@ -199,7 +202,7 @@ class NewResults:
         self, rig: ManagedRig, wanted: Callable[[RigResult | None], bool], timeout_s: float
     ) -> RigResult | None:
         """The rig's newest result once ``wanted`` says yes, or None after
-        ``timeout_s``."""
+        ``timeout_s``; :class:`ServiceStopping` once the service stops."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
         with self._lock:
@@ -217,7 +220,7 @@ class NewResults:
             if remaining <= 0:
                 return None
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(fut, remaining)
+                await self.shutdown.until(fut, remaining)
 
 
 class _Waker:
@@ -242,8 +245,23 @@ async def get_new_results(request: Request) -> NewResults:
     state = request.app.state
     found = getattr(state, "new_results", None)
     if found is None:
-        found = state.new_results = NewResults()
+        found = state.new_results = NewResults(get_shutdown(request))
     return found
+
+
+def get_shutdown(request: Request) -> Shutdown:
+    """The service's stopping (the stream hub's), which every long poll watches."""
+    return hub_of(request.app).shutdown
+
+
+ShutdownDep = Annotated[Shutdown, Depends(get_shutdown)]
+
+
+def stopping() -> HTTPException:
+    """A long poll's answer when the service stops while it waits."""
+    return HTTPException(
+        503, "the service is stopping: no new result will come", {"Retry-After": "1"}
+    )
 
 
 NewResultsDep = Annotated[NewResults, Depends(get_new_results)]
@@ -285,7 +303,10 @@ async def chosen_latest(
         wanted: Callable[[RigResult | None], bool] = lambda x: x is not None and x.seq > after  # noqa: E731
     else:
         wanted = lambda x: x is not None and x is not seen  # noqa: E731
-    latest = await results.wait(rig, wanted, timeout_s)
+    try:
+        latest = await results.wait(rig, wanted, timeout_s)
+    except ServiceStopping:
+        raise stopping() from None
     if latest is None:
         than = f"seq {after}" if after is not None else "the newest at request time"
         if seen is not None and after is None:

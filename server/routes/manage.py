@@ -24,8 +24,9 @@ from fastapi import APIRouter, Body, HTTPException, Query, Request
 from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict, Field
 from rigsync.calibration.board import BoardSpec, detect
+from rigsync.calibration.geometry import check_geometry
 from rigsync.calibration.guide import Coverage
-from rigsync.calibration.io import load_any, save_calibration
+from rigsync.calibration.io import CalibrationFileError, load_any, save_calibration
 from rigsync.calibration.stereo import ViewPair
 from rigsync.calibration.stereo import calibrate as run_calibration
 from rigsync.depth.odometry import quaternion_xyzw
@@ -47,6 +48,7 @@ from rigsync.rig.persist import (
 )
 
 from ..auth import RequireToken, read_limited
+from ..limits import upload
 from .data import odometry_of
 from .deps import TEXT, ManagerDep, RigDep, errors, ok_body
 
@@ -541,6 +543,7 @@ def _stored_path(request: Request, rig: ManagedRig) -> Path:
         }
     },
 )
+@upload
 async def put_calibration(
     request: Request,
     _: RequireToken,
@@ -559,6 +562,10 @@ async def put_calibration(
         upload.write_bytes(data)
         try:
             calib = load_any(upload, image_size=size)
+        except CalibrationFileError as exc:
+            where = f"calibration.{exc.key}" if exc.key else "calibration"
+            message = str(exc).removeprefix(f"{exc.path}: ").removeprefix(f"{exc.key}: ")
+            raise refuse(422, [Problem(where, message.replace(str(upload), "body"))]) from None
         except ValueError as exc:
             message = str(exc).replace(str(upload), "body")
             raise refuse(422, [Problem("calibration", message)]) from None
@@ -676,6 +683,7 @@ def solve(
         calib, report = run_calibration(
             views, board, rig.config.image_size, model=req.model, pairs_found=len(views)
         )
+        check_geometry(calib)  # before it is stored, or the rig's is replaced
     except ValueError as exc:
         raise refuse(422, [Problem("views", str(exc))]) from None
     if req.apply:

@@ -51,6 +51,9 @@ STATIC_TYPES = {
     "dashboard.js": "text/javascript; charset=utf-8",
     "dashboard.css": "text/css; charset=utf-8",
 }
+#: Foxglove's app, opening a WebSocket data source: the dashboard appends the
+#: live view's URL (encoded) as the page reaches it
+FOXGLOVE_APP_URL = "https://app.foxglove.dev/~/view?ds=foxglove-websocket&ds.url="
 STATIC_CACHE = "no-cache"  # keep a copy, but ask (If-None-Match) before using it
 
 
@@ -121,6 +124,7 @@ def index(request: Request, manager: ManagerDep) -> Index | Response:
     foxglove = getattr(request.app.state, "foxglove", None)
     if foxglove is not None:  # the live view's WebSocket, as the server binds it
         links["foxglove"] = foxglove.url
+        links["foxglove_app"] = FOXGLOVE_APP_URL
     body = Index(service="rigsync", version=version(), links=links)
     return JSONResponse(body.model_dump(), headers={"Vary": "Accept"})
 

@@ -40,6 +40,7 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 from ..api_models import RigHealth
 from ..encoding import EncodeCache
 from ..metrics import RigMetrics
+from ..shutdown import Shutdown
 from ..streams import RigStream, StreamHub, Subscriber, hub_of
 from .data import obstacles as obstacles_route
 from .data import odometry_body
@@ -65,6 +66,7 @@ MAX_DECIMATION = 10_000
 POLICY = 1008  # a bad subscription message
 GOING_AWAY = 1001  # the rig was removed
 INTERNAL = 1011  # a fault of the service (logged)
+RESTARTING = 1012  # the service is stopping (as uvicorn closes at shutdown)
 NOT_FOUND = 4404  # no such rig (where the server cannot answer 404 before the upgrade)
 
 
@@ -161,7 +163,7 @@ async def mjpeg(
                 try:
                     latest = await next_result(stream, sub, manager)
                 except LookupError:
-                    return  # the rig was removed: the stream ends
+                    return  # the rig was removed, or the service stops: the stream ends
                 if latest is None or not pacer.take(time.monotonic()):
                     continue
                 body = await jpeg(cache, rig, latest, view, quality)
@@ -199,7 +201,8 @@ async def obstacles_json(stream: RigStream) -> tuple[int, int, str] | None:
         return None
 
     async def make() -> str:
-        resp = await obstacles_route(rig, wait=False, after=None, timeout_s=5.0)
+        # wait=False: the route answers at once, and never watches the stopping
+        resp = await obstacles_route(rig, Shutdown(), wait=False, after=None, timeout_s=5.0)
         return bytes(resp.body).decode()
 
     text = await stream.encoded(("obstacles", report.seq, report.stamp_ns), make)
@@ -402,7 +405,7 @@ class Session:
                 await self.send_odometry()
             if not per_pair:
                 await asyncio.wait({reader}, timeout=wait)
-                if not still_there(self.manager, self.stream.rig):
+                if self.stream.ended or not still_there(self.manager, self.stream.rig):
                     return await self.going_away()
                 continue
             try:
@@ -443,8 +446,11 @@ class Session:
 
     async def going_away(self) -> None:
         if self.ws.client_state == WebSocketState.CONNECTED:
+            code, reason = GOING_AWAY, f"rig {self.stream.rig.name!r} was removed"
+            if self.stream.ended:
+                code, reason = RESTARTING, "the service is stopping"
             with contextlib.suppress(Exception):
-                await self.ws.close(GOING_AWAY, reason=f"rig {self.stream.rig.name!r} was removed")
+                await self.ws.close(code, reason=reason)
 
 
 # -- the clients -----------------------------------------------------------------------------
@@ -500,6 +506,7 @@ async def events(request: Request, rig: RigDep) -> StreamingResponse:
     stream = hub(request).stream(rig)
     manager: RigManager = request.app.state.manager
     metrics = request.app.state.metrics
+    shutdown = hub(request).shutdown
 
     async def lines() -> AsyncIterator[bytes]:
         n = 0
@@ -510,7 +517,8 @@ async def events(request: Request, rig: RigDep) -> StreamingResponse:
             n += 1
             yield f"id: {n}\nevent: health\ndata: {body}\n\n".encode()
             due = max(due + HEALTH_PERIOD_S, time.monotonic())
-            await asyncio.sleep(due - time.monotonic())
+            if await shutdown.wait(due - time.monotonic()):
+                return  # the service is stopping: the stream ends, cleanly
 
     return StreamingResponse(
         lines(),

@@ -1086,16 +1086,18 @@ async function useToken(event) {
 
 // The service's Foxglove live view, where it runs one: its WebSocket on the host this
 // page came from (the server binds it as the service is bound), opened in Foxglove's app.
-function showFoxglove(wsUrl) {
+// the index gives both the live view's WebSocket and the Foxglove page that opens
+// one (the page's address comes from the service: this file names no other site)
+function showFoxglove(wsUrl, appUrl) {
   const link = $("foxglove");
-  if (!wsUrl) {
+  if (!wsUrl || !appUrl) {
     link.hidden = true;
     return;
   }
   const port = new URL(wsUrl.replace(/^ws/, "http")).port;
   const host = location.hostname.includes(":") ? `[${location.hostname}]` : location.hostname;
   const ws = `ws://${host}:${port}`;
-  link.href = `https://app.foxglove.dev/~/view?ds=foxglove-websocket&ds.url=${encodeURIComponent(ws)}`;
+  link.href = appUrl + encodeURIComponent(ws);
   link.title = ws;
   link.hidden = false;
 }
@@ -1104,7 +1106,7 @@ async function showVersion() {
   try {
     const index = await getJson("");
     $("version").textContent = `${index.service} ${index.version}`;
-    showFoxglove(index.links && index.links.foxglove);
+    showFoxglove(index.links && index.links.foxglove, index.links && index.links.foxglove_app);
   } catch {
     // the poll reports an unreachable service
   }

@@ -130,6 +130,48 @@ def test_calibrate_table(board_images: Path, tmp_path: Path) -> None:
     assert "model selection" in result.stdout and "chosen " in result.stdout
 
 
+def test_the_calibrate_table_keeps_its_columns_when_piped(
+    board_images: Path, tmp_path: Path
+) -> None:
+    """Piped (as here: stdout is no terminal), rich assumed 80 columns and cut
+    the model selection's seven columns with an ellipsis; every header is whole,
+    on one line."""
+    args = calibrate_args(board_images, tmp_path / "c.yaml")
+    args[2], args[4] = (
+        str(board_images / side / f"{side[0]}0[0-7].png") for side in ("left", "right")
+    )
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    headers = ("model", "free", "RMS", "held-out row rms", "median", "p95", "reproj")
+    assert any(all(h in line for h in headers) for line in result.stdout.splitlines())
+    assert "…" not in result.stdout
+
+
+@pytest.mark.integration
+def test_guided_calibration_says_what_it_sees_and_how_the_sim_shows_a_board(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The built-in sim rig shows no board: guided capture says so while it
+    looks (every STATUS_S, here shortened), with the line that makes it show one,
+    instead of nothing until its timeout."""
+    from rigsync.cli import calibrate as calibrate_cli
+
+    from tests.serving import serve
+
+    assert calibrate_cli.STATUS_S < 5  # "within 5 s" of starting, at the real pace
+    monkeypatch.setattr(calibrate_cli, "STATUS_S", 0.2)
+    out = tmp_path / "guided.yaml"
+    with serve(rate_hz=5.0, small=True) as service:
+        args = ["calibrate", "--rig", "sim", "--url", service.url, "--board", "9x6"]
+        args += ["--square", "0.06", "--views", "5", "--timeout", "3", "-o", str(out)]
+        result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    status = [line for line in result.stderr.splitlines() if line.startswith("looking: ")]
+    assert any("a 9x6 board in both views of 0, 0/5 views kept" in s for s in status), status
+    assert any(s.endswith("sim: {board: {hold_s: 1.0}}") for s in status), status
+    assert not out.exists()
+
+
 def test_calibrate_errors_are_one_line_whatever_the_width(tmp_path: Path) -> None:
     folder = long_folder(tmp_path)
     args = ["--board", "9x6", "--square", "0.06", "-o", str(folder / "c.yaml")]

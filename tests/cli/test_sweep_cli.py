@@ -228,7 +228,12 @@ def test_sweep_on_files_uses_the_given_truth(tmp_path: Path) -> None:
         (["--url", "http://x", "--rig", "r", "--wait-s", "60"], "--wait-s"),
     ],
 )
-def test_bad_arguments_are_refused_with_the_flag(tmp_path: Path, args, message) -> None:
+def test_bad_arguments_are_refused_with_the_flag(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, args, message
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    for name in ("c", "l", "r"):  # files, so that the flag under test is what is refused
+        (tmp_path / name).write_bytes(b"")
     res = runner.invoke(
         APP, ["sweep", *args, "--width", "128", "--height", "96", "--out", str(tmp_path / "o")]
     )

@@ -4,6 +4,8 @@ process, the sim rig), as another program would use it."""
 from __future__ import annotations
 
 import asyncio
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 
@@ -82,6 +84,54 @@ def test_stream_scans_in_trigger_order(rc: RigClient) -> None:
     assert seqs == sorted(set(seqs))
     ranges = np.array([np.nan if r is None else r for r in got[-1]["horizontal"]["ranges"]])
     assert np.nanmin(ranges) == pytest.approx(BOX_M, rel=0.03)
+
+
+LOOPS = {
+    "plain-break": """
+    async for scans in client.stream_scans("sim"):
+        print(scans["seq"])
+        break
+""",
+    "async-with": """
+    async with client.stream_scans("sim") as stream:
+        async for scans in stream:
+            print(scans["seq"])
+            break
+""",
+    "aclosing": """
+    async with contextlib.aclosing(client.stream_scans("sim")) as stream:
+        async for scans in stream:
+            print(scans["seq"])
+            break
+""",
+}
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("loop", list(LOOPS))
+def test_breaking_out_of_stream_scans_is_clean(rc: RigClient, loop: str) -> None:
+    """The docs' loop, broken out of, as a program of its own that shows
+    ResourceWarnings: the async generator it was had asyncio's shutdown close it and the
+    websockets generators inside it at once ("aclose(): asynchronous generator
+    is already running"), and left the socket to the garbage collector. Now
+    nothing but the printed sequence number reaches the output."""
+    script = (
+        "import asyncio, contextlib, sys\n"
+        "from rigsync.client import RigClient\n\n"
+        "async def main():\n"
+        "    client = RigClient(sys.argv[1])\n"
+        f"{LOOPS[loop]}\n"
+        "asyncio.run(main())\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-W", "always::ResourceWarning", "-c", script, rc.url],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().isdigit() and int(proc.stdout) > 0, proc.stdout
+    assert proc.stderr == ""
 
 
 def test_stream_topics(rc: RigClient) -> None:

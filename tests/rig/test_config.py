@@ -288,9 +288,7 @@ def test_empty_and_missing_rigs(tmp_path: Path) -> None:
     assert issues(empty) == ["empty.yaml:1: empty file: expected a mapping with 'rigs'"]
     none = tmp_path / "none.yaml"
     none.write_text("rigs: []\n")
-    assert issues(none) == [
-        "none.yaml:1: rigs: must have at least 1 item after validation, not 0, got []"
-    ]
+    assert issues(none) == ["none.yaml:1: rigs: must have at least 1 item, got 0: []"]
 
 
 def test_check_config_cli(tmp_path: Path) -> None:

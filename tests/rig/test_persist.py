@@ -200,3 +200,45 @@ def test_a_replays_recordings_named_over_http_stay_in_the_data_folder(tmp_path: 
         {"kind": "replay", "name": "r", "file": ["flights/*.mcap"]}, root
     )
     assert rig is None and "leads out of the service's data folder" in problems[0].message
+
+
+def test_a_persisted_change_keeps_the_files_comments_style_and_layout(tmp_path: Path) -> None:
+    """Only the changed value differs: comments, key order, flow mappings,
+    quoting, the 4-space indent and the last newline stay as the user wrote them."""
+    path = tmp_path / "rigs.yaml"
+    before = (
+        "# the bench rig\n"
+        "rigs:\n"
+        "    - name: sim  # the built-in one\n"
+        "      kind: 'sim'\n"
+        "      matcher: {block_size: 7, uniqueness_ratio: 10}  # tuned on the bench\n"
+        "      scan:\n"
+        "          range_max: 20.0  # the lab is small\n"
+        "          range_min: 0.3\n"
+    )
+    path.write_text(before)
+    persist_block(path, "sim", "matcher", {"uniqueness_ratio": 12}, {})
+    after = path.read_text()
+    assert after == before.replace("uniqueness_ratio: 10", "uniqueness_ratio: 12")
+    assert load_config(path).rigs[0].matcher.uniqueness_ratio == 12
+    assert (tmp_path / "rigs.yaml.bak").read_text() == before
+
+    persist_block(path, "sim", "obstacles", {"stop_distance_m": 0.8}, {})
+    assert after.splitlines()[:8] == path.read_text().splitlines()[:8]
+    assert load_config(path).rigs[0].obstacles.stop_distance_m == 0.8
+
+
+@pytest.mark.parametrize(
+    "layout",
+    [
+        "rigs:\n  - name: sim\n    kind: sim\n    scan:\n      range_min: 0.3\n",
+        "rigs:\n- name: sim\n  kind: sim\n  scan:\n    range_min: 0.3\n",
+        "rigs:\n    -   name: sim\n        kind: sim\n        scan:\n            range_min: 0.3\n",
+    ],
+    ids=["dash-offset-2", "dash-at-parent", "four-spaces"],
+)
+def test_a_persisted_change_keeps_the_files_indentation(tmp_path: Path, layout: str) -> None:
+    path = tmp_path / "rigs.yaml"
+    path.write_text(layout)
+    persist_block(path, "sim", "scan", {"range_min": 0.4}, {})
+    assert path.read_text() == layout.replace("0.3", "0.4")

@@ -371,6 +371,20 @@ def test_calibration_get_and_put(client: TestClient, app: FastAPI, tmp_path: Pat
     assert resp.status_code == 422 and fields(resp)[0].startswith("calibration")
     resp = client.put("/rigs/sim/calibration", content=b"not: a calibration")
     assert resp.status_code == 422 and fields(resp) == ["calibration"]
+    # impossible geometry: no baseline, a zero focal length, R not a rotation
+    for key, value in (
+        ("T", [0.0, 0.0, 0.0]),
+        ("K1", [[0.0, 0, 376], [0, 0.0, 240], [0, 0, 1]]),
+        ("R", [[2.0, 0, 0], [0, 1, 0], [0, 0, 1]]),
+    ):
+        bad = {**doc, key: value}
+        for derived in ("E", "F", "R1", "R2", "P1", "P2", "Q"):
+            bad.pop(derived, None)
+        resp = client.put("/rigs/sim/calibration", content=yaml.safe_dump(bad))
+        assert resp.status_code == 422 and fields(resp) == [f"calibration.{key}"], resp.text
+    # and the rig kept the calibration it had
+    kept = yaml.safe_load(client.get("/rigs/sim/calibration").text)
+    assert float(np.linalg.norm(kept["T"])) == pytest.approx(0.2155, rel=1e-6)
 
     # twice the baseline: the box 4 m ahead must read 8 m once the maps switch
     doubled = {**doc, "T": (2 * np.asarray(doc["T"], dtype=float)).tolist()}

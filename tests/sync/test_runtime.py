@@ -141,10 +141,13 @@ def test_stale_first_frame_is_refused() -> None:
 
 
 class GainLog:
-    """What the mirror did on a live rig, on the host clock the trigger stamps
-    its pulses with: each write to the right camera (when it was done, the
-    value) and each update (when it began, the master gain, the right's gain
-    after it, whether the rate limit held a write back). ``install`` is a
+    """What the mirror did on a live rig, on the rig's clock, which the trigger
+    stamps its pulses with (simulated time in these tests: the real monotonic
+    clock would be a different time line, before or after every pulse
+    depending on how long the machine has been up): each write to the right
+    camera (when it was done, the value) and each update (when it began, the
+    master gain, the right's gain after it, whether the rate limit held a write
+    back). ``install`` is a
     ``prepare`` hook of :func:`sim_rig`."""
 
     def __init__(self) -> None:
@@ -153,17 +156,17 @@ class GainLog:
         self.updates: list[tuple[int, float, float, float | None, bool]] = []
 
     def install(self, rig: SimRig) -> None:
-        cam, mirror = rig.right._camera, rig.rt.mirror
+        cam, mirror, clock = rig.right._camera, rig.rt.mirror, rig.clock
         assert mirror is not None
         self.initial = cam.get_gain()
         set_gain, update = cam.set_gain, mirror.update
 
         def logged_set_gain(value: float) -> None:
             set_gain(value)
-            self.writes.append((time.monotonic_ns(), cam.get_gain()))
+            self.writes.append((clock.monotonic_ns(), cam.get_gain()))
 
         def logged_update(master: float, slave: float | None = None, *args) -> bool:
-            began, held = time.monotonic_ns(), mirror.held_by_rate
+            began, held = clock.monotonic_ns(), mirror.held_by_rate
             wrote = update(master, slave, *args)
             self.updates.append((began, master, cam.get_gain(), slave, mirror.held_by_rate > held))
             return wrote
@@ -189,10 +192,16 @@ def assert_right_follows_left(rig: SimRig, log: GainLog, pairs: list[StereoPair]
         else:
             assert abs(master - right) < step + 1e-9, (master, right)
     values = [log.initial] + [v for _, v in log.writes]
+    constrained = 0
     for p in pairs:
         assert p.pulse is not None
-        in_force = bisect.bisect_right(times, p.pulse.host_ts_ns)  # writes done by the pulse
+        # writes done before the pulse; one at the pulse's very instant (simulated
+        # time stands still while threads work) may or may not be in its exposure
+        in_force = bisect.bisect_left(times, p.pulse.host_ts_ns)
         assert p.right.gain in values[in_force:], (p.seq, p.right.gain, values[in_force])
+        constrained += in_force > 0
+    # on one time line with the pulses, the writes do rule out earlier values
+    assert log.writes and constrained > 0
 
 
 def test_gain_is_mirrored_to_the_right_camera() -> None:
