@@ -12,7 +12,6 @@ it reaches OpenCV.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from .model import StereoCalibration
@@ -23,8 +22,10 @@ __all__ = ["CalibrationGeometryError", "check_geometry"]
 ROTATION_TOL = 1e-4
 # Below a micrometre the two cameras are one: depth would be zero everywhere.
 MIN_BASELINE_M = 1e-6
-# An undistorted point distorted again must land within this of where it started.
-ROUND_TRIP_PX = 0.5
+# The widest undistorted ray looked at (normalised radius 20: 87 deg off axis),
+# and how finely the radial model is sampled out to it.
+MAX_RAY_RADIUS = 20.0
+RADIUS_SAMPLES = 20001
 # Samples along each image edge for the distortion check.
 EDGE_SAMPLES = 16
 
@@ -39,12 +40,19 @@ class CalibrationGeometryError(ValueError):
         super().__init__(f"{field}: {message}")
 
 
-def check_geometry(calib: StereoCalibration, image_size: tuple[int, int] | None = None) -> None:
+def check_geometry(
+    calib: StereoCalibration,
+    image_size: tuple[int, int] | None = None,
+    *,
+    distortion: bool = True,
+) -> None:
     """Raise :class:`CalibrationGeometryError` for the first impossible value.
 
     ``image_size`` (width, height), where the rig knows its cameras', must be
     the calibration's: a calibration made at another resolution rectifies
-    wrongly without any other symptom."""
+    wrongly without any other symptom. ``distortion=False`` leaves out the
+    lens check: what rectification itself needs (a solver's candidate model
+    may fold at the image's corners and still be compared with the others)."""
     w, h = calib.image_size
     if image_size is not None and (int(image_size[0]), int(image_size[1])) != (w, h):
         raise CalibrationGeometryError(
@@ -70,8 +78,9 @@ def check_geometry(calib: StereoCalibration, image_size: tuple[int, int] | None 
             f"expected a non-zero baseline (the translation from the left camera to the "
             f"right), got {_show(calib.T)} ({baseline:g} m)",
         )
-    _check_distortion(calib, "D1", calib.K1, calib.D1)
-    _check_distortion(calib, "D2", calib.K2, calib.D2)
+    if distortion:
+        _check_distortion(calib, "D1", calib.K1, calib.D1)
+        _check_distortion(calib, "D2", calib.K2, calib.D2)
 
 
 def _show(value: np.ndarray) -> str:
@@ -121,31 +130,41 @@ def _radial(D: np.ndarray, r: np.ndarray) -> np.ndarray:
     return np.asarray(r * num / den)
 
 
-def _invertible(image_size: tuple[int, int], K: np.ndarray, D: np.ndarray) -> bool:
-    border = _border(*image_size).reshape(-1, 1, 2)
-    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
-    undistorted = cv2.undistortPoints(border, K, D, criteria=criteria).reshape(-1, 2)
-    if not np.all(np.isfinite(undistorted)):
-        return False
-    rays = np.concatenate([undistorted, np.ones((len(undistorted), 1))], 1)
-    back, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K, D)
-    if np.max(np.linalg.norm(back.reshape(-1, 2) - border.reshape(-1, 2), axis=1)) > ROUND_TRIP_PX:
-        return False
-    r = np.linspace(0.0, float(np.max(np.linalg.norm(undistorted, axis=1))), 512)
-    return bool(np.all(np.diff(_radial(D, r)) > 0))
+def _fold(image_size: tuple[int, int], K: np.ndarray, D: np.ndarray) -> tuple[float, float] | None:
+    """None where every image point has one undistorted ray, else (the radius
+    in pixels at which the lens model turns back, the image's farthest border
+    point's): the radial model must grow strictly from the centre out to that
+    point. Found on the model itself, not by OpenCV's iterative
+    ``undistortPoints``, which may stop short on a strong but regular lens.
+    A rational model's pole shows as a fall, and is caught the same way."""
+    border = _border(*image_size)
+    rays = np.linalg.solve(K, np.concatenate([border, np.ones((len(border), 1))], 1).T)
+    target = float(np.max(np.hypot(rays[0], rays[1])))  # normalised, distorted
+    r = np.linspace(0.0, MAX_RAY_RADIUS, RADIUS_SAMPLES)
+    with np.errstate(all="ignore"):
+        rd = _radial(D, r)
+    reached = np.nonzero(rd >= target)[0]
+    upto = int(reached[0]) + 1 if reached.size else len(rd)
+    grows = np.isfinite(rd[:upto]) & np.concatenate([[True], np.diff(rd[:upto]) > 0])
+    if reached.size and grows.all():
+        return None
+    turn = int(np.argmin(grows)) - 1 if not grows.all() else upto - 1
+    focal = float(np.sqrt(K[0, 0] * K[1, 1]))
+    return float(np.nanmax(rd[: max(turn, 1) + 1])) * focal, target * focal
 
 
 def _check_distortion(calib: StereoCalibration, key: str, K: np.ndarray, D: np.ndarray) -> None:
-    """The distortion must be invertible over the whole image: every border point,
-    undistorted and distorted again, lands where it was, and the radial model
-    grows all the way out to the farthest of them (no fold inside the image,
-    where undistortion would have two answers or none)."""
+    """The distortion must be invertible over the whole image: the radial model
+    grows all the way out to the farthest border point (no fold inside the
+    image, where undistortion would have two answers or none)."""
     if not np.any(D):
         return
-    if not _invertible(calib.image_size, K, D):
+    fold = _fold(calib.image_size, K, D)
+    if fold is not None:
         w, h = calib.image_size
         raise CalibrationGeometryError(
             key,
             f"distortion {_show(D)} cannot be inverted over the {w}x{h} image: the lens "
-            "model folds back inside it, so no undistortion map exists",
+            f"model turns back {fold[0]:.0f} px from the principal point, short of the "
+            f"image's farthest point at {fold[1]:.0f} px, so beyond it no undistortion exists",
         )

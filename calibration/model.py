@@ -124,6 +124,13 @@ class StereoCalibration:
         return np.linalg.inv(self.K2).T @ self.E @ np.linalg.inv(self.K1)
 
     def rectify(self, alpha: float = 0.0) -> Rectification:
+        """OpenCV's rectification of the pair; a calibration that describes no
+        real pair of cameras (see :mod:`.geometry`; the lens check aside) raises
+        :class:`~.geometry.CalibrationGeometryError` naming the field instead
+        of reaching ``stereoRectify``, which fails or rectifies into nonsense."""
+        from .geometry import check_geometry  # it imports this module
+
+        check_geometry(self, distortion=False)
         R1, R2, P1, P2, Q, roi1, roi2 = cv2.stereoRectify(
             self.K1,
             self.D1,

@@ -161,3 +161,31 @@ def test_the_same_files_load_when_nothing_is_wrong(tmp_path: Path) -> None:
     ros.mkdir()
     loaded = load_any(ros_files(ros, {"D1": D_PLUMB}), image_size=SIZE)
     np.testing.assert_allclose(loaded.D1[:5], D_PLUMB, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("change", "key"), [({"T": np.zeros(3)}, "T"), ({"R": 2 * np.eye(3)}, "R")], ids=["T", "R"]
+)
+def test_rectifying_or_saving_an_impossible_pair_names_the_field_not_opencv(
+    tmp_path: Path, change: dict[str, np.ndarray], key: str
+) -> None:
+    """A calibration built in code reaches neither stereoRectify (a zero
+    baseline failed there with an OpenCV assertion) nor a file."""
+    bad = calib(**change)
+    with pytest.raises(CalibrationGeometryError) as info:
+        bad.rectify()
+    assert info.value.field == key
+    out = tmp_path / "c.yaml"
+    with pytest.raises(CalibrationGeometryError):
+        save_calibration(out, bad)
+    assert not out.exists()
+
+
+def test_rectifying_leaves_the_lens_check_to_the_loaders() -> None:
+    """A solver's candidate may fold at the corners and is still rectified, to
+    be scored against the others; a file with it is refused."""
+    folding = calib(D1=D_FOLDS)
+    assert folding.rectify().P1.shape == (3, 4)
+    with pytest.raises(CalibrationGeometryError) as info:
+        check_geometry(folding)
+    assert info.value.field == "D1" and "turns back" in info.value.message
