@@ -305,13 +305,17 @@ def test_a_client_that_falls_behind_is_counted() -> None:
                 bridge.url, subprotocols=["foxglove.sdk.v1"], max_size=None, max_queue=1
             )
             channel = None
-            while channel is None:
-                doc = json.loads(await ws.recv())
+            while channel is None:  # the bridge's /tf is advertised too, in either order
+                doc = json.loads(await asyncio.wait_for(ws.recv(), 60))
                 if doc.get("op") == "advertise":
-                    channel = doc["channels"][0]["id"]
+                    channel = next(
+                        (c["id"] for c in doc["channels"] if c["topic"] == "/load/big"), None
+                    )
             sub = {"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channel}]}
             await ws.send(json.dumps(sub))
+            deadline = asyncio.get_running_loop().time() + 60
             while not big.has_sinks():
+                assert asyncio.get_running_loop().time() < deadline, "never subscribed"
                 await asyncio.sleep(0.01)
             deadline = asyncio.get_running_loop().time() + 60
             while not bridge.overflows and asyncio.get_running_loop().time() < deadline:
