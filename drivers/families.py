@@ -64,6 +64,7 @@ BUILTIN: dict[str, str] = {
     "zed": "rigsync.drivers.zed:FAMILY",
     "panoramic": "rigsync.drivers.panoramic:FAMILY",
     "replay": "rigsync.drivers.replay:FAMILY",
+    "gige": "rigsync.drivers.gige.family:FAMILY",
 }
 
 
@@ -409,6 +410,7 @@ BUILTIN_CAMERAS: dict[str, str] = {
     "ueye": "rigsync.drivers.ueye.camera:open_ueye_camera",
     "uvc": "rigsync.drivers.uvc:UVCCamera",
     "zed": "rigsync.drivers.zed:ZedCamera",
+    "gige": "rigsync.drivers.gige.camera:GigECamera",
 }
 #: trigger drivers by port scheme: ``factory(port, *, rate_hz, width_us, **settings)``
 BUILTIN_TRIGGERS: dict[str, str] = {

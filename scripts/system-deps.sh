@@ -2,11 +2,12 @@
 # Installs the Debian packages that the hardware-simulation tests need (the AVR
 # toolchain and simavr for the trigger firmware) and the independent checkers the
 # tests run (prometheus for promtool, which checks the /metrics exposition;
-# chromium, the real browser the dashboard tests drive through Playwright).
+# chromium, the real browser the dashboard tests drive through Playwright; Aravis
+# with its fake GigE Vision camera, and iproute2 to give it a second loopback address).
 # Runs only as root with apt-get; otherwise it says why and leaves the tests to
 # skip (or fail under CI=true).
 set -euo pipefail
-packages=(gcc-avr avr-libc binutils-avr arduino-core-avr g++ simavr libsimavr-dev libelf-dev pkg-config prometheus chromium)
+packages=(gcc-avr avr-libc binutils-avr arduino-core-avr g++ simavr libsimavr-dev libelf-dev pkg-config prometheus chromium aravis-tools iproute2)
 
 missing=()
 for p in "${packages[@]}"; do

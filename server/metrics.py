@@ -77,6 +77,25 @@ def device_counters(device: object) -> dict[str, int]:
     return out
 
 
+#: (outcome label, the driver's counter) of rigsync_camera_packets
+PACKET_OUTCOMES = (
+    ("received", "received_packets"),
+    ("missing", "missing_packets"),
+    ("resent", "resent_packets"),
+    ("resend_requests", "resend_requests"),
+)
+
+
+def _stream_stats(camera: object) -> dict[str, int]:
+    """A camera's stream counters (a GigE camera's), or none: a driver between
+    reconnects must not fail the scrape."""
+    try:
+        stats = getattr(camera, "device_stats", None) or {}
+    except Exception:
+        return {}
+    return {k: v for k, v in stats.items() if isinstance(v, int) and not isinstance(v, bool)}
+
+
 def device_format(device: object) -> dict[str, object] | None:
     """What a camera was asked for and what it gave (width, height, fps, fourcc),
     where its driver records both in ``info().extra`` (UVC, and the ZED and
@@ -227,6 +246,17 @@ class RigCollector(Collector):
         dev_timeouts = counter(
             "rigsync_device_timeouts", "Reads that timed out on a device.", ("device",)
         )
+        packets = counter(
+            "rigsync_camera_packets",
+            "GigE Vision stream packets of a camera by outcome: received, missing (never "
+            "came, resends included), resent (came on a resend request), resend_requests.",
+            ("device", "outcome"),
+        )
+        incomplete = counter(
+            "rigsync_camera_incomplete_frames",
+            "Frames a camera's driver dropped: packets were missing after the resends.",
+            ("device",),
+        )
         for name, rig in self.manager.rigs.items():
             current = rig.state
             for s in RIG_STATES:
@@ -282,6 +312,13 @@ class RigCollector(Collector):
                 odo_resets.add_metric([name, "manual"], o["manual_resets"])
                 if o["last_ms"] is not None:
                     odo_seconds.add_metric([name], o["last_ms"] / 1e3)
+            for side, camera in runtime.cameras.items():
+                stats = _stream_stats(camera)
+                for outcome, key in PACKET_OUTCOMES:
+                    if key in stats:
+                        packets.add_metric([name, side, outcome], stats[key])
+                if "incomplete_buffers" in stats:
+                    incomplete.add_metric([name, side], stats["incomplete_buffers"])
             for key, h in runtime.health.items():
                 dev_errors.add_metric([name, key], h.errors)
                 dev_reconnects.add_metric([name, key], h.reconnects)
@@ -289,7 +326,7 @@ class RigCollector(Collector):
         yield from (state, pairs, processed, pairs_dropped, frames, dropped, missing, pulses)
         yield skew
         yield from (gain, mismatch, gain_writes, rect, thread_errors, drift, residual)
-        yield from (dev_errors, dev_reconnects, dev_timeouts)
+        yield from (dev_errors, dev_reconnects, dev_timeouts, packets, incomplete)
         yield from (stream_dropped, stream_delivered, stream_clients)
         yield from (odo_pairs, odo_resets, odo_seconds)
 

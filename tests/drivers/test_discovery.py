@@ -133,13 +133,18 @@ def usbdev(vid: int, pid: int, bus: int, address: int, ports: tuple[int, ...], *
 
 @pytest.fixture(autouse=True)
 def no_ueye_sdk(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    """No uEye SDK unless a test installs one: the fake SDK is not under test here."""
+    """No uEye SDK or Aravis unless a test installs one: their fakes are not under test here."""
+    from rigsync.drivers.gige import api as aravis
     from rigsync.drivers.ueye import api
 
     monkeypatch.setenv("RIGSYNC_UEYE_LIB", str(tmp_path / "missing" / "libueye_api.so"))
+    # nor Aravis: a fake GigE camera another test runs must not show up here
+    monkeypatch.setenv("RIGSYNC_ARAVIS_LIB", str(tmp_path / "missing" / "libaravis-0.8.so.0"))
     api.reset_api()
+    aravis.reset_api()
     yield
     api.reset_api()
+    aravis.reset_api()
 
 
 def no_ports() -> list:
@@ -189,7 +194,7 @@ def test_video_nodes_zed_on_usb2_capture_card_and_a_platform_node(tmp_path: Path
         "platform",
     )
     assert "usb_id" not in v.address and v.warnings == []
-    assert found.unavailable == {"ueye": found.unavailable["ueye"]}  # only the SDK is missing
+    assert found.unavailable.keys() == {"ueye", "gige"}  # only the SDKs are missing
 
 
 def test_a_usb3_camera_on_a_usb3_link_and_a_usb2_camera_are_not_warned(tmp_path: Path) -> None:
@@ -308,7 +313,7 @@ def test_pyusb_devices_by_id_merged_with_their_video_node_and_serial_port(tmp_pa
     ids = got["/dev/bus/usb/002/003"]
     assert ids.kind == "ueye" and ids.vendor.startswith("IDS")
     assert any("1000" in w and "firmware" in w for w in ids.warnings)
-    assert found.unavailable.keys() == {"ueye"}
+    assert found.unavailable.keys() == {"ueye", "gige"}
 
 
 def test_usb3_on_usb2_from_pyusb_alone(tmp_path: Path) -> None:
@@ -430,7 +435,7 @@ def test_table_has_fixed_columns_and_warnings_under_their_device(tmp_path: Path)
         )
     zed_row = lines.index(next(r for r in rows if r.startswith("zed")))
     assert lines[zed_row + 1].startswith("  warning: ") and "480 Mbit/s" in lines[zed_row + 1]
-    assert lines[-1].startswith("ueye: not searched: ")
+    assert {ln.split(":")[0] for ln in lines if ": not searched: " in ln} == {"ueye", "gige"}
 
 
 def test_table_with_nothing_attached(tmp_path: Path) -> None:

@@ -19,7 +19,7 @@ from rigsync.drivers.config import RigFields
 from rigsync.drivers.families import CalibrationSource, RigParts
 from rigsync.drivers.sim.config import SimRigFields
 
-BUILTIN_KINDS = ["panoramic_pair", "replay", "sim", "ueye_pair", "uvc_pair", "zed"]
+BUILTIN_KINDS = ["gige_pair", "panoramic_pair", "replay", "sim", "ueye_pair", "uvc_pair", "zed"]
 
 
 class ToyCameras(BaseModel):

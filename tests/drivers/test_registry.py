@@ -38,7 +38,7 @@ def test_a_registered_factory_gets_the_name_and_settings(monkeypatch) -> None:
     registry.register_camera("toy", factory)
     assert registry.open_camera("toy", "c1", fps=5.0) == "camera"
     assert made == [("c1", {"fps": 5.0})]
-    assert registry.camera_drivers() == sorted(["sim", "toy", "ueye", "uvc", "zed"])
+    assert registry.camera_drivers() == sorted(["gige", "sim", "toy", "ueye", "uvc", "zed"])
 
 
 def test_unknown_camera_kind_is_no_driver_not_device_not_found() -> None:
@@ -47,9 +47,11 @@ def test_unknown_camera_kind_is_no_driver_not_device_not_found() -> None:
     err = info.value
     assert isinstance(err, LookupError) and isinstance(err, DeviceError)
     assert not isinstance(err, DeviceNotFound)  # nothing was looked for
-    drivers = ["sim", "ueye", "uvc", "zed"]
+    drivers = ["gige", "sim", "ueye", "uvc", "zed"]
     assert (err.device, err.kind, err.available) == ("rig.left", "ueye9000", drivers)
-    assert str(err) == "rig.left: no camera driver 'ueye9000' (available: sim, ueye, uvc, zed)"
+    assert str(err) == (
+        "rig.left: no camera driver 'ueye9000' (available: gige, sim, ueye, uvc, zed)"
+    )
 
 
 def test_an_unknown_trigger_scheme_is_no_driver() -> None:

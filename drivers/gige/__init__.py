@@ -1,0 +1,1 @@
+"""GigE Vision cameras through Aravis: the ``gige_pair`` family (:mod:`.family`)."""
