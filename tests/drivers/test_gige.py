@@ -238,10 +238,20 @@ def test_a_gige_pair_pairs_at_the_trigger_rate_and_recovers_a_lost_camera(
     with serve(
         gige_config, until=first_scan("gige"), what="the GigE pair's first scan", timeout_s=WAIT_S
     ) as service:
-        wait_until(lambda: health()["pairs"] >= 30, WAIT_S, "30 pairs")
+
+        def books() -> tuple[int, int]:
+            h = health()
+            return h["pairs"], h["devices"]["trigger"]["counters"]["pulses"]
+
+        wait_until(lambda: books()[0] >= 5, WAIT_S, "the first pairs")
+        pairs0, pulses0 = books()  # from here on both cameras are up
+
+        def one_pair_per_pulse() -> bool:  # pairs trail pulses by the ones in flight
+            pairs, pulses = books()
+            return pulses - pulses0 >= 30 and pairs - pairs0 >= 0.9 * (pulses - pulses0)
+
+        wait_until(one_pair_per_pulse, WAIT_S, "a pair for each of 30 trigger pulses")
         h = health()
-        pulses = h["devices"]["trigger"]["counters"]["pulses"]
-        assert h["pairs"] >= 0.9 * pulses - 5, (h["pairs"], pulses)  # each trigger, one pair
         left = h["devices"]["left"]["counters"]
         assert left["software_triggers"] >= h["pairs"] and "missing_packets" in left
         image = service.client.get("/rigs/gige/images/pair/latest")
