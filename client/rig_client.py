@@ -169,28 +169,24 @@ class RigClient:
         closes the stream normally (the rig removed, the service stopping),
         raises :class:`RigClientError` otherwise. ``async for`` it, or
         ``async with`` it to close the connection at a ``break``."""
+        return self._subscribe(rig, list(topics), decimation, lambda msg: msg)
+
+    def stream_scans(self, rig: str, decimation: int = 1) -> MessageStream[dict[str, Any]]:
+        """Each new pair's scans, as :meth:`scans` returns them (see :meth:`stream`)."""
+        return self._subscribe(rig, ["scans"], decimation, lambda msg: msg.data)
+
+    def _subscribe(
+        self, rig: str, topics: list[str], decimation: int, convert: Callable[[StreamMessage], T]
+    ) -> MessageStream[T]:
         headers = {"Authorization": f"Bearer {self.token}"} if self.token else None
         return MessageStream(
             self._ws_url(rig),
             headers,
-            list(topics),
+            topics,
             decimation,
             self.timeout_s,
             f"WebSocket {self._rig(rig)}/ws",
-            lambda msg: msg,
-        )
-
-    def stream_scans(self, rig: str, decimation: int = 1) -> MessageStream[dict[str, Any]]:
-        """Each new pair's scans, as :meth:`scans` returns them (see :meth:`stream`)."""
-        stream = self.stream(rig, ("scans",), decimation)
-        return MessageStream(
-            stream.url,
-            stream.headers,
-            stream.topics,
-            decimation,
-            self.timeout_s,
-            stream.what,
-            lambda msg: msg.data,
+            convert,
         )
 
 

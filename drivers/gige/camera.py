@@ -65,6 +65,9 @@ from .api import AUTO_CONTINUOUS, AUTO_OFF, BUFFER_STATUS, BUFFER_SUCCESS, Aravi
 log = logging.getLogger(__name__)
 
 FIRE_JOIN_S = 5.0  # a firing thread inside a control write that times out
+# A controller that ended without leaving control (killed) holds a camera until its
+# heartbeat timeout (GigE Vision's default: 3 s): an open waits that long for it.
+CONTROL_WAIT_S = 4.0
 
 #: PFNC pixel formats the driver turns into 8-bit grey, and how
 MONO8 = 0x01080001
@@ -143,6 +146,7 @@ class GigECamera(CameraBase):
         packet_delay_ns: int = 0,
         buffers: int = 8,
         lost_after_s: float = 2.0,
+        size: tuple[int, int] | None = None,
     ) -> None:
         super().__init__(name)
         if sum(x is not None for x in (serial, device_id, address)) != 1:
@@ -153,6 +157,7 @@ class GigECamera(CameraBase):
         self.trigger = trigger
         self.packet_size, self.packet_delay_ns = packet_size, packet_delay_ns
         self.buffers, self.lost_after_s = buffers, lost_after_s
+        self.size = size  # (width, height) the rig expects: its calibration's
         self._api: api_mod.AravisApi | None = None
         self._cam: int | None = None
         self._stream: int | None = None
@@ -207,15 +212,24 @@ class GigECamera(CameraBase):
         except api_mod.AravisLibraryNotFound as exc:
             raise DeviceNotFound(self.name, str(exc)) from None
         device = self._find(api)
+        deadline = time.monotonic() + CONTROL_WAIT_S
+        while True:
+            try:
+                cam = api.call("arv_camera_new", device.device_id.encode())
+            except AravisError as exc:
+                raise DeviceNotFound(
+                    self.name, f"{device.device_id}: cannot open: {_said(exc)}"
+                ) from None
+            self._api, self._cam, self._device = api, cam, device
+            try:
+                self._check_control(api, cam, device)
+                break
+            except DeviceDisconnected:
+                self._release()
+                if time.monotonic() >= deadline:
+                    raise
+            time.sleep(0.25)  # a controller that died: its lease ends at the heartbeat timeout
         try:
-            cam = api.call("arv_camera_new", device.device_id.encode())
-        except AravisError as exc:
-            raise DeviceNotFound(
-                self.name, f"{device.device_id}: cannot open: {_said(exc)}"
-            ) from None
-        self._api, self._cam, self._device = api, cam, device
-        try:
-            self._check_control(api, cam, device)
             self._configure()
         except BaseException:
             self._release()
@@ -252,6 +266,12 @@ class GigECamera(CameraBase):
         x_, y_, w_, h_ = c_int(), c_int(), c_int(), c_int()
         self._call("arv_camera_get_region", byref(x_), byref(y_), byref(w_), byref(h_))
         self._size = (w_.value, h_.value)
+        if self.size is not None and self._size != tuple(self.size):
+            raise DeviceConfigError(
+                self.name,
+                f"image size: {self._where()} gives {self._size[0]}x{self._size[1]}, the rig "
+                f"expects {self.size[0]}x{self.size[1]} (cameras.width/height, or a region)",
+            )
         if self._call_plain("arv_camera_is_gv_device"):
             if self.packet_size is None:
                 self._negotiated = int(self._call("arv_camera_gv_auto_packet_size"))

@@ -56,9 +56,10 @@ class GigESide(_Strict):
 class GigEPairCameras(_Strict):
     """Both cameras and what they share. ``gain`` in the cameras' own units
     (GenICam Gain, dB on most); ``region`` [x, y, w, h] on the sensor (None:
-    the camera's current one); ``packet_size`` None: negotiated with the
-    camera; ``fps`` the free-running rate (``trigger: none``) or the
-    acquisition rate limit."""
+    the camera's current one, which must be ``width`` x ``height``: the size
+    the calibration is checked against, refused at open where a camera gives
+    another); ``packet_size`` None: negotiated with the camera; ``fps`` the
+    free-running rate (``trigger: none``) or the acquisition rate limit."""
 
     left: GigESide
     right: GigESide
@@ -190,6 +191,7 @@ class GigEFamily:
             packet_size=cams.packet_size,
             packet_delay_ns=cams.packet_delay_ns,
             buffers=cams.buffers,
+            size=cams.image_size,
         )
         left = GigECamera(
             f"{name}.left",

@@ -160,6 +160,22 @@ def test_a_camera_another_application_controls_is_refused_naming_it(
         assert third.is_open
 
 
+def test_a_camera_of_another_size_than_the_rigs_is_refused_naming_both(
+    fakes: dict[str, FakeCamera],
+) -> None:
+    from rigsync.drivers.base import DeviceConfigError
+    from rigsync.drivers.gige.camera import GigECamera
+
+    cam = GigECamera("t.left", serial="GV01", size=(1360, 1024))  # the fake gives 512x512
+    with pytest.raises(DeviceConfigError, match="gives 512x512, the rig expects 1360x1024"):
+        cam.open()
+    assert not cam.is_open
+    with GigECamera("t.left", serial="GV01", region=(0, 0, 640, 480), size=(640, 480)) as ok:
+        assert (ok.info().width, ok.info().height) == (640, 480)
+    with GigECamera("t.left", serial="GV01", region=(0, 0, 512, 512), size=(512, 512)):
+        pass  # the fake keeps its settings: back to its own size for the other tests
+
+
 def test_an_absent_serial_is_not_found_naming_what_is_there(fakes: dict[str, FakeCamera]) -> None:
     from rigsync.drivers.gige.camera import GigECamera
 
