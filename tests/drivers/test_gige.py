@@ -336,3 +336,24 @@ def test_check_config_names_a_side_that_names_two_cameras(tmp_path: Path) -> Non
         and "exactly one of serial, device_id, address, got serial, address" in line
         for line in lines
     ), lines
+
+
+def test_the_right_camera_follows_the_left_cameras_gain(
+    fakes: dict[str, FakeCamera], gige_config: Path
+) -> None:
+    """Gain mirroring on a GigE pair: the left's gain changed over HTTP, the
+    runtime writes it to the right camera, whose frames then carry it."""
+    doc = yaml.safe_load(gige_config.read_text())
+    doc["rigs"][0]["cameras"].update(gain=3.0, auto_gain=False)
+    gige_config.write_text(yaml.safe_dump(doc))
+    with serve(
+        gige_config, until=first_scan("gige"), what="the GigE pair's first scan", timeout_s=WAIT_S
+    ) as service:
+        resp = service.client.patch("/rigs/gige/camera", json={"side": "left", "gain": 6.0})
+        assert resp.status_code == 200, resp.text
+
+        def mirrored() -> bool:
+            gain = service.client.get("/rigs/gige/health").json()["gain"]
+            return gain["master"] == 6.0 and gain["slave"] == 6.0 and gain["writes"] >= 1
+
+        wait_until(mirrored, WAIT_S, "the right camera at the left's gain")
