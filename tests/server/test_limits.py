@@ -135,12 +135,16 @@ def test_a_content_length_over_the_cap_is_refused_before_reading(port: int) -> N
 
 
 def test_a_chunked_body_is_refused_once_it_passes_the_cap(port: int) -> None:
-    data = body("y" * (3 * CAP))
+    """Chunks past the cap and no end chunk: the server must refuse on what
+    it counted, not wait for the body's end. (Nothing more is sent after, so
+    the answer is not lost to a reset of a connection the server closed.)"""
+    data = body("y" * (CAP + 200))
+    chunks = b"".join(
+        f"{len(data[i : i + 100]):x}\r\n".encode() + data[i : i + 100] + b"\r\n"
+        for i in range(0, len(data), 100)
+    )
     with socket.create_connection(("127.0.0.1", port)) as sock:
-        sock.sendall(head("PATCH", "/change", None))
-        for i in range(0, len(data), 100):
-            part = data[i : i + 100]
-            sock.sendall(f"{len(part):x}\r\n".encode() + part + b"\r\n")
+        sock.sendall(head("PATCH", "/change", None) + chunks)
         status, doc = answer(sock)
     assert status == 413 and f"at most {CAP} bytes" in doc["detail"], doc
 
