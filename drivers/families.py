@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any, Literal, Protocol, get_args, runtime_chec
 
 from .base import Camera, DeviceConfigError, NoDriverError, Trigger
 from .clock import REAL, Clock
-from .config import RigFields
+from .config import RigFields, TriggerConfig
 
 if TYPE_CHECKING:
     from .sim.scene import StereoGeometry
@@ -527,3 +527,16 @@ def open_trigger(port: str, *, rate_hz: float, width_us: float, **settings: Any)
             available=known,
         )
     return factory(port, rate_hz=rate_hz, width_us=width_us, **settings)
+
+
+def open_configured_trigger(config: TriggerConfig) -> Trigger:
+    """The trigger a rig's ``trigger:`` block describes (not yet opened): its
+    port's driver with the block's rate, width and board settings."""
+    return open_trigger(
+        config.port,
+        rate_hz=config.rate_hz,
+        width_us=config.width_us,
+        polarity=config.polarity,
+        ready_timeout=config.ready_timeout_s,
+        latency_floor_us=config.latency_floor_us,
+    )

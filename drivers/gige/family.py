@@ -24,7 +24,7 @@ from pydantic import Field, model_validator
 from ..base import DeviceError, Trigger, TriggerPulse
 from ..config import Mirroring, RigFields, TriggerConfig, _Strict
 from ..discovery import DeviceEntry, Found, Lister
-from ..families import CalibrationSource, RigParts, open_trigger
+from ..families import CalibrationSource, RigParts, open_configured_trigger
 from . import api as api_mod
 from .camera import PIXEL_FORMATS, GigECamera, list_devices
 
@@ -174,14 +174,7 @@ class GigEFamily:
         hardware = not t.port.startswith("sim://")
         source = cams.trigger or ("Line0" if hardware else "Software")
         source = None if source == "none" else source
-        trigger = open_trigger(
-            t.port,
-            rate_hz=t.rate_hz,
-            width_us=t.width_us,
-            polarity=t.polarity,
-            ready_timeout=t.ready_timeout_s,
-            latency_floor_us=t.latency_floor_us,
-        )
+        trigger = open_configured_trigger(t)
         common: dict[str, Any] = dict(
             exposure_ms=cams.exposure_ms,
             pixel_format=cams.pixel_format,

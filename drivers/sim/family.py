@@ -17,7 +17,14 @@ from typing import Any, ClassVar
 
 from ..base import DeviceConfigError, Trigger, TriggerPulse
 from ..clock import REAL, Clock
-from ..families import CalibrationSource, RigParts, open_camera, open_trigger, register_family
+from ..families import (
+    CalibrationSource,
+    RigParts,
+    open_camera,
+    open_configured_trigger,
+    open_trigger,
+    register_family,
+)
 from .config import SimRigFields
 from .devices import SimCamera, SimStereoCamera, SimWorld, _Job
 
@@ -107,14 +114,7 @@ class SimFamily:
         expose the simulated cameras."""
         if cfg.port.startswith("sim://"):
             return open_trigger(f"sim://{name}", rate_hz=cfg.rate_hz, width_us=cfg.width_us)
-        trigger = open_trigger(
-            cfg.port,
-            rate_hz=cfg.rate_hz,
-            width_us=cfg.width_us,
-            polarity=cfg.polarity,
-            ready_timeout=cfg.ready_timeout_s,
-            latency_floor_us=cfg.latency_floor_us,
-        )
+        trigger = open_configured_trigger(cfg)
         add_listener = getattr(trigger, "add_listener", None)
         if add_listener is None:
             raise DeviceConfigError(

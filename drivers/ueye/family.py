@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 from ..base import DeviceError, DeviceNotFound, Trigger
 from ..config import UEyePairFields
 from ..discovery import DeviceEntry, Found, Lister, UsbKnown
-from ..families import CalibrationSource, RigParts, open_trigger
+from ..families import CalibrationSource, RigParts, open_configured_trigger
 from . import api as api_mod
 from . import wiring
 from .camera import UEyeCamera
@@ -114,14 +114,7 @@ class UEyeFamily:
         trigger: Trigger | None = None
         if not flash:
             t = config.trigger
-            trigger = open_trigger(
-                t.port,
-                rate_hz=t.rate_hz,
-                width_us=t.width_us,
-                polarity=t.polarity,
-                ready_timeout=t.ready_timeout_s,
-                latency_floor_us=t.latency_floor_us,
-            )
+            trigger = open_configured_trigger(t)
         _wire_if_fake(trigger, sides)
         latency = cams.exposure_ms + READOUT_MS
         return RigParts(
