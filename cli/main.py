@@ -54,6 +54,9 @@ def _load_or_exit(path: Path) -> ConfigFile:
 
 
 def _describe(rig: RigConfig) -> str:
+    if rig.kind == "remote":  # its devices and settings are its agent's
+        remote = getattr(rig, "remote_name", rig.name)
+        return f"{rig.name}: remote, rig {remote} of the agent at {', '.join(rig.connect)}"
     cams, m, trig = rig.cameras, rig.matcher, rig.trigger
     calib = rig.calibration or {"sim": "exact (sim)", "replay": "the recording's"}.get(
         rig.kind, "none"
@@ -186,6 +189,65 @@ def serve(
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: None)
     server.run()
+
+
+@app.command()
+def agent(
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config", "-c", help="Rig config file; without it, one simulated rig named 'sim'."
+        ),
+    ] = None,
+    listen: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:7447, "
+            "none with --zenoh-config)."
+        ),
+    ] = None,
+    connect: Annotated[
+        list[str] | None,
+        typer.Option(help="Zenoh endpoint to connect to, e.g. a router (repeatable)."),
+    ] = None,
+    zenoh_config: Annotated[
+        Path | None,
+        typer.Option(
+            help="A Zenoh config file (JSON5), taken as it is: TLS, authentication, routers.",
+            callback=input_file,
+        ),
+    ] = None,
+    log_level: Annotated[
+        str,
+        typer.Option(
+            help="Logging threshold.", metavar="[" + "|".join(LOG_LEVELS) + "]", callback=_log_level
+        ),
+    ] = "info",
+) -> None:
+    """Run the config's rigs on this computer for a service elsewhere: results,
+    health and changes over Zenoh (a service's `kind: remote` rigs), no HTTP."""
+    cfg = _load_or_exit(config) if config is not None else None
+    logging.basicConfig(
+        level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    from rigsync.rig.config import default_config
+    from rigsync.server.agent import Agent
+
+    try:
+        runner = Agent(
+            cfg or default_config(),
+            config,
+            listen=listen or (),
+            connect=connect or (),
+            zenoh_config=zenoh_config,
+        )
+    except Exception as exc:  # a bad endpoint, a port in use, a bad Zenoh config file
+        raise fail(f"cannot start the agent: {exc}") from None
+    where = ", ".join(listen or ([] if zenoh_config else ["tcp/127.0.0.1:7447"]))
+    line(f"rigsync agent serving {', '.join(runner.rigs)} on zenoh {where or '(its config)'}")
+    for name in runner.rigs:
+        line(f"  rigsync/{name}/scan/horizontal  rigsync/{name}/rigsync/health")
+    runner.run()
 
 
 @app.command("check-config")

@@ -65,6 +65,7 @@ BUILTIN: dict[str, str] = {
     "panoramic": "rigsync.drivers.panoramic:FAMILY",
     "replay": "rigsync.drivers.replay:FAMILY",
     "gige": "rigsync.drivers.gige.family:FAMILY",
+    "remote": "rigsync.drivers.remote:FAMILY",
 }
 
 

@@ -14,6 +14,15 @@ from .managed import ManagedRig
 log = logging.getLogger(__name__)
 
 
+def make_rig(config: _RigBase, wall_offset_ns: int) -> ManagedRig:
+    """The rig of ``config``: run here, or by an agent elsewhere (``kind: remote``)."""
+    if config.kind == "remote":
+        from .remote import RemoteRig
+
+        return RemoteRig(config, wall_offset_ns)
+    return ManagedRig(config, wall_offset_ns)
+
+
 class RigManager:
     """The service's rigs by name. Rigs may be added and removed while the
     service runs; :attr:`rigs` is replaced, never changed in place, so a
@@ -26,7 +35,7 @@ class RigManager:
         self.config_path = Path(config_path) if config_path is not None else None
         self.wall_offset_ns = time.time_ns() - time.monotonic_ns()
         self.rigs: dict[str, ManagedRig] = {
-            rig.name: ManagedRig(rig, self.wall_offset_ns) for rig in config.rigs
+            rig.name: make_rig(rig, self.wall_offset_ns) for rig in config.rigs
         }
         self.started_at = time.monotonic()
         self._started = False
@@ -57,7 +66,7 @@ class RigManager:
         with self._lock:
             if config.name in self.rigs:
                 raise KeyError(config.name)
-            rig = ManagedRig(config, self.wall_offset_ns)
+            rig = make_rig(config, self.wall_offset_ns)
             # the hooks before the rig is listed: a reader of rigs (the metrics'
             # sampler) finds what the hooks made for it (its histograms)
             for hook in self.on_added:

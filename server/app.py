@@ -31,7 +31,7 @@ from rigsync.rig.config import ConfigFile, default_config, rig_kinds
 from rigsync.rig.manager import RigManager
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from . import routes
+from . import remote, routes
 from .auth import load_token, read_access
 from .encoding import EncodeCache, tune_malloc
 from .limits import BodyLimits
@@ -112,6 +112,7 @@ def create_app(config: ConfigFile | None = None, config_path: Path | None = None
     _add_docs(app)
     _document_401(app)
     # inside CORS, so that its refusals carry the CORS headers too
+    remote.install(app)
     app.add_middleware(
         BodyLimits,
         max_body_bytes=service.max_body_bytes,

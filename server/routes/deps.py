@@ -24,9 +24,12 @@ from fastapi.responses import Response
 from pydantic import BaseModel, Field
 from rigsync.rig.managed import ManagedRig, RigResult
 from rigsync.rig.manager import RigManager
+from rigsync.rig.remote import RemoteRig
+from starlette.requests import HTTPConnection
 
 from ..auth import shown
 from ..encoding import EncodeCache, tune_malloc
+from ..remote import forward
 from ..shutdown import ServiceStopping, Shutdown
 from ..streams import hub_of
 
@@ -109,13 +112,16 @@ ManagerDep = Annotated[RigManager, Depends(get_manager)]
 
 
 async def get_rig(
-    manager: ManagerDep, rig: Annotated[str, Path(description="rig name")]
+    manager: ManagerDep, rig: Annotated[str, Path(description="rig name")], conn: HTTPConnection
 ) -> ManagedRig:
-    """The rig named in the path, or 404 naming the rigs there are."""
+    """The rig named in the path, or 404 naming the rigs there are. A remote
+    rig's agent answers the routes that are its own (:mod:`..remote`)."""
     found = manager.get(rig)
     if found is None:
         names = ", ".join(manager.rigs) or "none"
         raise HTTPException(404, f"no rig named {shown(rig)} (rigs: {names})")
+    if isinstance(found, RemoteRig):
+        await forward(found, conn)
     return found
 
 
