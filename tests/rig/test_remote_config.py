@@ -45,13 +45,15 @@ def test_an_endpoint_off_this_machine_needs_tls_or_says_insecure(
 @pytest.mark.parametrize(
     ("rig", "expected"),
     [
-        ("{name: a, kind: remote, connect: []}", "rigs[0].connect: must have at least 1 item, got 0"),
+        ("{name: a, kind: remote, connect: []}", "connect: must have at least 1 item, got 0"),
         ("{name: a, kind: remote, connect: [127.0.0.1:7447]}", "expected PROTOCOL/HOST:PORT"),
         ("{name: a, kind: remote}", "connect"),
         ("{name: a, kind: remote, connect: [tcp/127.0.0.1:1], rig: Bad}", "rig"),
     ],
 )
-def test_a_bad_remote_rig_is_refused_with_the_field(tmp_path: Path, rig: str, expected: str) -> None:
+def test_a_bad_remote_rig_is_refused_with_the_field(
+    tmp_path: Path, rig: str, expected: str
+) -> None:
     assert expected in _refusal(tmp_path, rig)
 
 

@@ -34,7 +34,7 @@ def _scan(frame: str, ranges: list[float]) -> LaserScan:
 
 def _result(seed: int = 1) -> RigResult:
     rng = np.random.default_rng(seed)
-    x, y, w, h = ROI
+    _, _, w, h = ROI
     depth = rng.uniform(0.5, 20.0, (h, w)).astype(np.float32)
     depth[3, 5] = np.nan  # no data stays no data
     disparity = (100.0 / depth).astype(np.float32)

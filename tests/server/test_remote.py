@@ -42,8 +42,10 @@ class AgentProcess:
     def start(self) -> None:
         self.lines = []
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "rigsync.cli.main", "agent", "--config", str(self.config)]
-            + ["--listen", self.endpoint, "--log-level", "warning"],
+            [
+                *(sys.executable, "-m", "rigsync.cli.main", "agent", "--config", str(self.config)),
+                *("--listen", self.endpoint, "--log-level", "warning"),
+            ],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -79,13 +81,12 @@ def agents(tmp_path: Path) -> Iterator[list[AgentProcess]]:
 @pytest.fixture
 def service(tmp_path: Path, agents: list[AgentProcess]) -> Iterator[Service]:
     config = tmp_path / "service.yaml"
-    rigs = ", ".join(
-        f"{{name: {a.rig}, kind: remote, connect: [{a.endpoint}]}}" for a in agents
-    )
+    rigs = ", ".join(f"{{name: {a.rig}, kind: remote, connect: [{a.endpoint}]}}" for a in agents)
     config.write_text(f"rigs: [{rigs}]\n")
     svc = Service(config, timeout_s=30.0)
     try:
-        svc.wait(lambda c: _states(c) == {"sim": "running", "sim2": "running"}, "both running", START_S)
+        both = {"sim": "running", "sim2": "running"}
+        svc.wait(lambda c: _states(c) == both, "both rigs running", START_S)
         yield svc
     finally:
         svc.stop()
