@@ -192,6 +192,8 @@ def guided_capture(
             images.append((left, right))
             if not quiet:
                 line(f"view {len(views)}/{wanted} (seq {seq}): {cover.hint()}", err=True)
+        if not quiet and len(views) < wanted:  # what it saw when the time ran out
+            line(_status(rig, kind, board, seen, boards, len(views), wanted, cover), err=True)
     if size is None:
         raise fail(f"no images from rig {rig!r} at {url} within {timeout_s:g} s")
     return views, images, size

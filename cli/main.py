@@ -56,7 +56,8 @@ def _load_or_exit(path: Path) -> ConfigFile:
 def _describe(rig: RigConfig) -> str:
     if rig.kind == "remote":  # its devices and settings are its agent's
         remote = getattr(rig, "remote_name", rig.name)
-        return f"{rig.name}: remote, rig {remote} of the agent at {', '.join(rig.connect)}"
+        agent = ", ".join(getattr(rig, "connect", []))
+        return f"{rig.name}: remote, rig {remote} of the agent at {agent}"
     cams, m, trig = rig.cameras, rig.matcher, rig.trigger
     calib = rig.calibration or {"sim": "exact (sim)", "replay": "the recording's"}.get(
         rig.kind, "none"

@@ -42,6 +42,7 @@ from rigsync.drivers.base import (
 )
 from rigsync.drivers.clock import REAL, Clock
 from rigsync.drivers.families import RigParts, build_rig
+from rigsync.sync.errors import ThreadErrors
 from rigsync.sync.gain import MirrorSettings
 from rigsync.sync.pairing import StereoPair
 from rigsync.sync.runtime import RigRuntime
@@ -736,8 +737,7 @@ class ManagedRig:
         ends when its role's own event is set (a live settings change replacing
         it), and calls ``on_end`` as it ends."""
         name = f"{self.name}-{role}"
-        assert self.runtime is not None
-        errors = self.runtime.errors  # one error log per rig, shown in /rigs/{rig}
+        errors = self._thread_errors()
         ended = threading.Event()
 
         def run() -> None:
@@ -760,6 +760,11 @@ class ManagedRig:
             self._threads[role] = thread
             self._thread_ends[role] = ended
         thread.start()
+
+    def _thread_errors(self) -> ThreadErrors:
+        """The rig's one error log, shown in ``/rigs/{rig}`` (the runtime's)."""
+        assert self.runtime is not None
+        return self.runtime.errors
 
     def _end_thread(self, role: str) -> None:
         """End the thread of ``role`` (a live settings change replacing it)."""

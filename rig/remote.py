@@ -28,7 +28,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from rigsync.calibration.io import load_any
 from rigsync.calibration.model import StereoCalibration
@@ -36,6 +36,8 @@ from rigsync.calibration.rectify import Rectifier
 from rigsync.depth.obstacles import Obstacle
 from rigsync.depth.pipeline import Result
 from rigsync.depth.scans import LaserScan
+from rigsync.drivers.remote import RemoteFields
+from rigsync.sync.errors import ThreadErrors
 
 from .managed import ManagedRig, ObstacleReport
 from .result import RigResult
@@ -86,10 +88,11 @@ class RemoteRig(ManagedRig):
         self._agent_settings: dict[str, Any] | None = None
         self._rectifiers: dict[tuple[int, int], Rectifier] = {}
         self._watcher: threading.Thread | None = None
+        self._errors = ThreadErrors(self.name)  # of this side's threads (a recording's health)
 
     # -- lifecycle ----------------------------------------------------------------------
     def _start(self) -> None:
-        cfg = self.config
+        cfg = self.link
         self.session = open_session(connect=cfg.connect, config_file=cfg.zenoh_config)
         key = self._key
         self._subscribers = [
@@ -107,7 +110,7 @@ class RemoteRig(ManagedRig):
         self._refresh.set()
         entries = [
             {**e.options(), "kind": e.kind, "name": e.name, "queue_size": e.queue_size}
-            for e in cfg.sinks
+            for e in self.config.sinks
         ]
         self.sinks = open_sinks(self.name, entries, self._kept)
         self._keep_sinks(entries)
@@ -118,8 +121,13 @@ class RemoteRig(ManagedRig):
     def _stop_threads(self) -> list[str]:
         self._stop.set()
         watcher, self._watcher = self._watcher, None
-        if watcher is not None:
-            watcher.join(timeout=self.JOIN_S)
+        with self._threads_lock:
+            threads = [*self._threads.values(), *([watcher] if watcher is not None else [])]
+            self._threads.clear()
+            self._thread_ends.clear()
+        deadline = time.monotonic() + self.JOIN_S
+        for thread in threads:
+            thread.join(timeout=max(0.0, deadline - time.monotonic()))
         for sub in self._subscribers:
             try:
                 sub.undeclare()
@@ -129,11 +137,17 @@ class RemoteRig(ManagedRig):
         if self.session is not None:
             self.session.close()
             self.session = None
-        stuck = self._close_sinks()
-        if watcher is not None and watcher.is_alive():
-            stuck.append(watcher.name)
+        stuck = self._close_sinks() + [t.name for t in threads if t.is_alive()]
         self.stuck_threads = stuck
         return stuck
+
+    @property
+    def link(self) -> RemoteFields:
+        """The rig's config as a remote rig's: where its agent is."""
+        return cast(RemoteFields, self.config)
+
+    def _thread_errors(self) -> ThreadErrors:
+        return self._errors
 
     def _key(self, name: str) -> str:
         return rig_key(self.remote, name)
@@ -194,7 +208,7 @@ class RemoteRig(ManagedRig):
         decoded = decode_payload(payload)
         h, arrays = decoded.header, decoded.arrays
         size = (int(h["image_size"][0]), int(h["image_size"][1]))
-        self.config._image_size = size
+        self.link._image_size = size
         scans = {
             which: LaserScan(
                 **h["scans"][which],
@@ -221,7 +235,7 @@ class RemoteRig(ManagedRig):
             timings_ms=dict(h["timings_ms"]),
             num_disparities=int(h["num_disparities"]),
             blind=h["blind"],
-            contrast=tuple(h["contrast"]) if h["contrast"] is not None else None,  # type: ignore[arg-type]
+            contrast=tuple(h["contrast"]) if h["contrast"] is not None else None,
             raw=views,
             _rectifier=rectifier,
         )
@@ -250,7 +264,7 @@ class RemoteRig(ManagedRig):
         while not self._stop.wait(self.WATCH_S):
             heard = self._heard
             silent_for = time.monotonic() - (heard if heard is not None else self._since)
-            if not self._silent and silent_for > self.config.silent_after_s:
+            if not self._silent and silent_for > self.link.silent_after_s:
                 self._silent = True
                 log.warning(
                     "rig %s: agent %s silent for %.1f s", self.name, self.endpoint, silent_for
@@ -275,7 +289,7 @@ class RemoteRig(ManagedRig):
 
     @property
     def endpoint(self) -> str:
-        return ", ".join(self.config.connect)
+        return ", ".join(self.link.connect)
 
     # -- asking the agent ----------------------------------------------------------
     def query(self, name: str, payload: bytes | None = None) -> str:
@@ -287,7 +301,7 @@ class RemoteRig(ManagedRig):
         replies = session.get(
             self._key(f"rigsync/{name}"),
             payload=payload,
-            timeout=self.config.query_timeout_s,
+            timeout=self.link.query_timeout_s,
         )
         for reply in replies:
             if reply.ok is not None:
@@ -295,7 +309,7 @@ class RemoteRig(ManagedRig):
             raise AgentError(f"agent {self.endpoint}: {reply.err.payload.to_string()}", 502)
         raise AgentError(
             f"agent {self.endpoint} of rig {self.name!r} did not answer within "
-            f"{self.config.query_timeout_s:g} s",
+            f"{self.link.query_timeout_s:g} s",
         )
 
     def ask(
@@ -320,6 +334,14 @@ class RemoteRig(ManagedRig):
             return None
         heard = self._heard
         return time.monotonic() - (heard if heard is not None else self._since)
+
+    def agent_snapshot(self) -> dict[str, Any] | None:
+        """The agent's runtime books (``GET /rigs/{rig}``'s ``health``) as it
+        last sent them, or None while it is silent or has none (a stopped rig)."""
+        if self._silent:
+            return None
+        snapshot = (self._agent_health or {}).get("runtime")
+        return snapshot if isinstance(snapshot, dict) else None
 
     @property
     def reason(self) -> str | None:

@@ -16,7 +16,9 @@ from the network is data, never code). Codecs, chosen per part for the link
 - ``raw``: the array's bytes;
 - ``png`` / ``jpeg``: a view as an image file (JPEG is lossy);
 - ``zstd``: zstd-compressed bytes; for depth, 16-bit millimetres first
-  (0 = no data), the depth-image convention, 1 mm steps.
+  (0 = no data), the depth-image convention, 1 mm steps;
+- ``off``: the shape only, no data at any pixel (a radio link's "scans
+  only": depth and disparity read as no data).
 """
 
 from __future__ import annotations
@@ -37,8 +39,8 @@ MAGIC = b"RSR1"
 #: the codecs each part of a result may travel in; the first is the default
 CODECS: dict[str, tuple[str, ...]] = {
     "images": ("raw", "png", "jpeg", "off"),
-    "depth": ("raw", "zstd"),
-    "disparity": ("raw", "zstd"),
+    "depth": ("raw", "zstd", "off"),
+    "disparity": ("raw", "zstd", "off"),
 }
 
 #: array kinds of a payload; a view may be left out (``images: off`` or its rate)
@@ -69,6 +71,8 @@ def _num(value: float) -> float | None:
 
 
 def _encode(array: np.ndarray, codec: str, quality: int, *, depth: bool = False) -> bytes:
+    if codec == "off":  # the shape only: no data at any pixel
+        return b""
     if codec == "raw":
         return np.ascontiguousarray(array).tobytes()
     if codec == "png":
@@ -91,6 +95,8 @@ def _decode(data: memoryview, spec: Mapping[str, Any]) -> np.ndarray:
     codec = spec["codec"]
     shape = tuple(spec["shape"])
     dtype = np.dtype(spec["dtype"])
+    if codec == "off":
+        return np.full(shape, np.nan, dtype=dtype)
     if codec == "raw":
         return np.frombuffer(data, dtype=dtype).reshape(shape).copy()
     if codec in ("png", "jpeg"):

@@ -51,8 +51,8 @@ class ZenohOptions(BaseModel):
         description="derived ROS 2 topics to publish beside the raw pair and camera infos",
     )
     images: Literal["raw", "png", "jpeg", "off"] = "raw"
-    depth: Literal["raw", "zstd"] = "raw"
-    disparity: Literal["raw", "zstd"] = "raw"
+    depth: Literal["raw", "zstd", "off"] = "raw"
+    disparity: Literal["raw", "zstd", "off"] = "raw"
     jpeg_quality: Annotated[int, Field(ge=1, le=100)] = 90
     rate_hz: dict[str, Annotated[float, Field(gt=0, le=1000)]] = Field(default_factory=dict)
 

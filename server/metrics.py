@@ -42,6 +42,7 @@ from rigsync.rig import now_ns, version
 from rigsync.rig.books import camera_frames, frame_drops, missing_frames, pair_drops, pairing_books
 from rigsync.rig.managed import ManagedRig
 from rigsync.rig.manager import RigManager
+from rigsync.rig.remote import RemoteRig
 from rigsync.sync.errors import ThreadError
 from rigsync.sync.pairing import SKEW_BUCKETS_MS, StereoPair
 
@@ -262,6 +263,27 @@ class RigCollector(Collector):
             for s in RIG_STATES:
                 state.add_metric([name, s], 1.0 if s == current else 0.0)
             runtime = rig.runtime
+            snapshot = rig.agent_snapshot() if isinstance(rig, RemoteRig) else None
+            if snapshot is not None:  # a remote rig: its agent's books, as it last sent them
+                book = snapshot["pairing"]
+                counters = snapshot["runtime"]
+                pairs.add_metric([name], book["pairs"])
+                processed.add_metric([name], counters["processed"])
+                pulses.add_metric([name], snapshot["triggers"]["pulses"])
+                for side, n in book["frames_in"].items():
+                    frames.add_metric([name, side], n)
+                for side, causes in book["dropped"].items():
+                    for cause, n in causes.items():
+                        dropped.add_metric([name, side, cause], n)
+                for side in SIDES:
+                    value = counters[f"last_gain_{side}"]
+                    if value is not None:
+                        gain.add_metric([name, side], value)
+                gain_writes.add_metric([name], counters["gain_updates"])
+                for key, h in snapshot["devices"].items():
+                    dev_errors.add_metric([name, key], h["errors"])
+                    dev_reconnects.add_metric([name, key], h["reconnects"])
+                    dev_timeouts.add_metric([name, key], h["timeouts"])
             if runtime is None:
                 continue
             books = pairing_books(rig)

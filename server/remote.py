@@ -91,7 +91,7 @@ async def forward(rig: RemoteRig, conn: HTTPConnection) -> None:
 
 
 def _detail(text: str) -> bytes:
-    return JSONResponse({"detail": text}).body
+    return bytes(JSONResponse({"detail": text}).body)
 
 
 def install(app: FastAPI) -> None:

@@ -6,6 +6,7 @@ from fastapi import APIRouter
 from rigsync.depth.pipeline import Pipeline
 from rigsync.rig.books import pairing_books
 from rigsync.rig.managed import ManagedRig
+from rigsync.rig.remote import RemoteRig
 
 from ..api_models import RigDetail, RigSummary
 from .deps import ManagerDep, RigDep, errors
@@ -14,12 +15,13 @@ router = APIRouter(prefix="/rigs", tags=["rigs"])
 
 
 def summary(rig: ManagedRig) -> dict[str, object]:
+    snapshot = rig.agent_snapshot() if isinstance(rig, RemoteRig) else None
     return {
         "name": rig.name,
         "kind": rig.config.kind,
         "state": rig.state,
         "reason": rig.reason,
-        "pairs": pairing_books(rig).pairs,
+        "pairs": snapshot["pairing"]["pairs"] if snapshot else pairing_books(rig).pairs,
         "fps": rig.output_fps(),
         "error": rig.error,
     }

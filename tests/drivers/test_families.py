@@ -19,7 +19,10 @@ from rigsync.drivers.config import RigFields
 from rigsync.drivers.families import CalibrationSource, RigParts
 from rigsync.drivers.sim.config import SimRigFields
 
-BUILTIN_KINDS = ["gige_pair", "panoramic_pair", "replay", "sim", "ueye_pair", "uvc_pair", "zed"]
+BUILTIN_KINDS = [
+    *("gige_pair", "panoramic_pair", "remote", "replay"),
+    *("sim", "ueye_pair", "uvc_pair", "zed"),
+]
 
 
 class ToyCameras(BaseModel):

@@ -264,8 +264,8 @@ def test_every_problem_is_reported_with_its_line(tmp_path: Path) -> None:
         "many.yaml:6: rigs[1].name: must be unique, got 'uav' (also rigs[0])",
         "many.yaml:8: rigs[2].name: must match pattern '^[a-z0-9-]+$', got 'Bad_Name'",
         "many.yaml:10: rigs[2].calibration: file not found, got 'missing.yaml'",
-        "many.yaml:12: rigs[3].kind: must be one of gige_pair, panoramic_pair, replay, sim, "
-        "ueye_pair, uvc_pair, zed, got 'stereo9000'",
+        "many.yaml:12: rigs[3].kind: must be one of gige_pair, panoramic_pair, remote, replay, "
+        "sim, ueye_pair, uvc_pair, zed, got 'stereo9000'",
     ]
 
 

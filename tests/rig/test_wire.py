@@ -108,11 +108,21 @@ def test_jpeg_views_are_close_and_views_may_be_left_out() -> None:
     assert "view.left" not in bare and "depth" in bare
 
 
+def test_scans_only_sends_the_scans_and_no_data_in_the_images() -> None:
+    sent = _result()
+    payload = encode_result(sent, PartCodecs(images="off", depth="off", disparity="off"))
+    got = decode_payload(payload).arrays
+    assert len(payload) < 1500  # the header and two scans of a few rays
+    assert got["depth"].shape == sent.result.depth_roi.shape and np.isnan(got["depth"]).all()
+    assert np.isnan(got["disparity"]).all() and "view.left" not in got
+    np.testing.assert_array_equal(got["horizontal.ranges"], sent.horizontal.ranges)
+
+
 @pytest.mark.parametrize(
     ("codecs", "message"),
     [
         ({"images": "gif"}, "images: expected one of raw, png, jpeg, off, got 'gif'"),
-        ({"depth": "png"}, "depth: expected one of raw, zstd, got 'png'"),
+        ({"depth": "png"}, "depth: expected one of raw, zstd, off, got 'png'"),
         ({"jpeg_quality": 0}, "jpeg_quality: expected 1..100, got 0"),
     ],
 )

@@ -29,8 +29,12 @@ START_S = 90.0  # two agents and a service importing at once on two loaded cores
 class AgentProcess:
     """One ``rigsync agent`` on ``tcp/127.0.0.1:<port>`` with a small sim rig."""
 
-    def __init__(self, folder: Path, rig: str, port: int | None = None) -> None:
+    def __init__(
+        self, folder: Path, rig: str, port: int | None = None, args: list[str] | None = None
+    ) -> None:
+        """``args``: the agent's own (a ``--zenoh-config`` instead of ``--listen``)."""
         self.rig = rig
+        self.args = args or []
         self.port = port or free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.config = folder / f"{rig}.yaml"
@@ -44,7 +48,8 @@ class AgentProcess:
         self.proc = subprocess.Popen(
             [
                 *(sys.executable, "-m", "rigsync.cli.main", "agent", "--config", str(self.config)),
-                *("--listen", self.endpoint, "--log-level", "warning"),
+                *(self.args or ("--listen", self.endpoint)),
+                *("--log-level", "warning"),
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -185,3 +190,65 @@ def test_the_agent_publishes_ros2_messages_with_their_type(agents: list[AgentPro
     assert scan.header.frame_id == "sim_scan_horizontal"
     finite = [r for r in scan.ranges if math.isfinite(r)]
     assert min(finite) == pytest.approx(4.0, rel=0.08)
+
+
+@pytest.fixture
+def one_agent(tmp_path: Path) -> Iterator[tuple[AgentProcess, Service]]:
+    agent = AgentProcess(tmp_path, "sim")
+    config = tmp_path / "service.yaml"
+    config.write_text(f"rigs: [{{name: sim, kind: remote, connect: [{agent.endpoint}]}}]\n")
+    svc = Service(config, timeout_s=30.0)
+    try:
+        svc.wait(lambda c: _states(c) == {"sim": "running"}, "the remote rig running", START_S)
+        yield agent, svc
+    finally:
+        svc.stop()
+        agent.stop()
+    assert "Traceback" not in agent.output, agent.output
+
+
+def _metric(text: str, name: str, **labels: str) -> float | None:
+    from prometheus_client.parser import text_string_to_metric_families
+
+    for family in text_string_to_metric_families(text):
+        for sample in family.samples:
+            if sample.name == name and all(sample.labels.get(k) == v for k, v in labels.items()):
+                return float(sample.value)
+    return None
+
+
+def test_a_remote_rig_records_counts_and_persists_as_a_local_one(
+    tmp_path: Path, one_agent: tuple[AgentProcess, Service]
+) -> None:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    agent, svc = one_agent
+    client = svc.client
+    # recorded here, from the results the agent sent
+    resp = client.post("/rigs/sim/recording", json={"path": "flights/r.mcap", "pairs": 3})
+    assert resp.status_code == 201, resp.text
+    done = wait_until(
+        lambda: (s := client.get("/rigs/sim/recording").json())["state"] == "stopped" and s,
+        60,
+        "three pairs recorded",
+    )
+    assert done["pairs"] == 3 and done["error"] is None, done
+    with (tmp_path / "flights" / "r.mcap").open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        scans = [
+            m for _, c, _, m in reader.iter_decoded_messages() if c.topic.endswith("horizontal")
+        ]
+    assert len(scans) == 3
+    assert min(r for r in scans[0].ranges if math.isfinite(r)) == pytest.approx(4.0, rel=0.08)
+    # counted: the agent's books, and the latency measured on arrival here
+    text = client.get("/metrics").text
+    assert _metric(text, "rigsync_rig_state", rig="sim", state="running") == 1.0
+    assert (_metric(text, "rigsync_pairs_total", rig="sim") or 0) >= 3
+    assert (_metric(text, "rigsync_trigger_pulses_total", rig="sim") or 0) >= 3
+    assert (_metric(text, "rigsync_pair_latency_seconds_count", rig="sim") or 0) >= 3
+    # ?persist=true writes the agent's config file, as its own service would
+    resp = client.patch("/rigs/sim/trigger", params={"persist": "true"}, json={"rate_hz": 4.0})
+    assert resp.status_code == 200, resp.text
+    assert "rate_hz: 4.0" in agent.config.read_text()
+    assert client.get("/rigs/sim/trigger").json()["rate_hz"] == 4.0
