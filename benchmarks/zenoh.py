@@ -40,6 +40,11 @@ from typing import Any
 import httpx
 import numpy as np
 
+# this file is named zenoh.py: run as a script, its own folder comes first on
+# the path and would shadow the zenoh package
+HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != HERE]
+
 RIGS = ("sim", "sim2")
 TOKEN = "zenoh-benchmark-token-0123456789"
 
@@ -55,14 +60,21 @@ def rig_text(name: str, rate_hz: float, sink: str = "") -> str:
     return text + (f"    sinks: [{sink}]\n" if sink else "")
 
 
+LOGS: list[Path] = []
+
+
 def spawn(*args: str) -> subprocess.Popen[bytes]:
+    """``rigsync ARGS``, its output kept in a file to show if it fails."""
     env = {**os.environ, "RIGSYNC_TOKEN": TOKEN}
-    return subprocess.Popen(
-        [sys.executable, "-m", "rigsync.cli.main", *args, "--log-level", "warning"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        env=env,
-    )
+    log = Path(tempfile.mkstemp(prefix="rigsync-zenoh-", suffix=".log")[1])
+    LOGS.append(log)
+    with log.open("wb") as out:
+        return subprocess.Popen(
+            [sys.executable, "-m", "rigsync.cli.main", *args, "--log-level", "warning"],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=env,
+        )
 
 
 def wait_scans(client: httpx.Client, procs: list[subprocess.Popen[bytes]]) -> None:
@@ -74,7 +86,8 @@ def wait_scans(client: httpx.Client, procs: list[subprocess.Popen[bytes]]) -> No
         except httpx.TransportError:
             pass
         if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
-            raise SystemExit("the rigs gave no scan within 120 s")
+            tails = "\n".join(f"{log}:\n{log.read_text()[-2000:]}" for log in LOGS)
+            raise SystemExit(f"the rigs gave no scan within 120 s\n{tails}")
         time.sleep(0.2)
 
 
@@ -148,7 +161,7 @@ class KeyCounter:
     def _sample(self, sample: Any) -> None:
         if not self._on:
             return
-        key = str(sample.key_expr).split("/", 2)[2]  # the topic under the rig
+        key = str(sample.key_expr).split("/", 1)[1]  # <rig>/<topic>
         size = len(sample.payload.to_bytes())
         with self._lock:
             self.bytes[key] = self.bytes.get(key, 0) + size
@@ -250,6 +263,8 @@ def main() -> None:
         "topics": {"raw": raw["topics"], "compressed": compressed["topics"]},
     }
     print(json.dumps(report, indent=2))
+    for log in LOGS:
+        log.unlink(missing_ok=True)
 
 
 if __name__ == "__main__":

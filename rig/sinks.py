@@ -50,6 +50,7 @@ BUILTIN: dict[str, str] = {
     "udp": "rigsync.rig.outputs:udp_sink",
     "mcap": "rigsync.rig.recording:mcap_sink",
     "ros2": "rigsync.rig.ros2_sink:ros2_sink",
+    "zenoh": "rigsync.rig.zenoh_sink:zenoh_sink",
 }
 
 #: keys of a ``sinks:`` entry that are rigsync's, not the sink's options

@@ -15,8 +15,9 @@ from the network is data, never code). Codecs, chosen per part for the link
 
 - ``raw``: the array's bytes;
 - ``png`` / ``jpeg``: a view as an image file (JPEG is lossy);
-- ``zstd``: zstd-compressed bytes; for depth, 16-bit millimetres first
-  (0 = no data), the depth-image convention, 1 mm steps;
+- ``zstd``: 16 bits, then zstd: depth in millimetres (0 = no data, the
+  depth-image convention), disparity in 1/16 px (the steps of OpenCV's
+  matchers; -32768 = no match);
 - ``off``: the shape only, no data at any pixel (a radio link's "scans
   only": depth and disparity read as no data).
 """
@@ -35,15 +36,15 @@ import numpy as np
 import zstandard
 
 MAGIC = b"RSR1"
+NO_MATCH = -32768  # a pixel without disparity, in 1/16 px
 
 #: the codecs each part of a result may travel in; the first is the default
 CODECS: dict[str, tuple[str, ...]] = {
-    "images": ("raw", "png", "jpeg", "off"),
+    "images": ("raw", "png", "jpeg"),
     "depth": ("raw", "zstd", "off"),
     "disparity": ("raw", "zstd", "off"),
 }
 
-#: array kinds of a payload; a view may be left out (``images: off`` or its rate)
 _VIEWS = ("left", "right")
 
 
@@ -83,6 +84,9 @@ def _encode(array: np.ndarray, codec: str, quality: int, *, depth: bool = False)
         if depth:  # millimetres, 0 = no data: 16 bits hold 65.5 m
             mm = np.nan_to_num(array * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
             array = np.clip(np.rint(mm), 0, 65535).astype(np.uint16)
+        else:  # disparity in 1/16 px, the matcher's own steps; no match = NO_MATCH
+            sixteenths = np.rint(np.nan_to_num(array * 16.0, nan=NO_MATCH))
+            array = np.clip(sixteenths, NO_MATCH, 32767).astype(np.int16)
         return zstandard.ZstdCompressor(level=3).compress(np.ascontiguousarray(array).tobytes())
     else:
         raise ValueError(f"codec: unknown {codec!r}")
@@ -111,7 +115,10 @@ def _decode(data: memoryview, spec: Mapping[str, Any]) -> np.ndarray:
             mm = np.frombuffer(raw, dtype=np.uint16).reshape(shape).astype(np.float32)
             mm[mm == 0] = np.nan
             return mm / 1000.0
-        return np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
+        steps = np.frombuffer(raw, dtype=np.int16).reshape(shape)
+        disparity = steps.astype(np.float32) / 16.0
+        disparity[steps == NO_MATCH] = np.nan
+        return disparity
     raise ValueError(f"array {spec['name']}: unknown codec {codec!r}")
 
 
@@ -163,7 +170,7 @@ def encode_result(result: Any, codecs: PartCodecs = PartCodecs(), *, images: boo
         scan = getattr(inner, which)
         add(f"{which}.ranges", np.asarray(scan.ranges, np.float32), "raw")
         add(f"{which}.intensities", np.asarray(scan.intensities, np.float32), "raw")
-    if images and codecs.images != "off" and inner.raw is not None:
+    if inner.raw is not None:
         for side, view in zip(_VIEWS, inner.raw, strict=True):
             add(f"view.{side}", view, codecs.images)
     report = result.obstacle_report

@@ -8,8 +8,8 @@ service the whole result as one payload (:mod:`rigsync.rig.wire`) under
 subscriber matches (Zenoh tells a publisher whether one does), so a topic
 nobody reads costs the rig nothing, on a radio link or not.
 
-Per topic a rate limit (``rate_hz: {scan/horizontal: 10, images: 5}``, by
-trigger stamp, so the pairs kept are evenly spaced), and for the service's
+Per topic a rate limit (``rate_hz: {scan/horizontal: 10, rigsync/result: 5}``,
+by trigger stamp, so the pairs kept are evenly spaced), and for the service's
 payload the codec of its parts (``images: jpeg``, ``depth: zstd``, see
 :class:`~rigsync.rig.wire.PartCodecs`).
 """
@@ -33,9 +33,8 @@ log = logging.getLogger(__name__)
 RESULT_KEY = "rigsync/result"
 HEALTH_KEY = "rigsync/health"
 SETTINGS_KEY = "rigsync/settings"
-#: what ``rate_hz`` may name beside the ROS topics: the service's payload, and
-#: the views inside it
-PAYLOAD_RATES = ("rigsync/result", "images")
+#: what ``rate_hz`` may name beside the ROS topics: the service's payload
+PAYLOAD_RATES = ("rigsync/result",)
 
 
 class ZenohOptions(BaseModel):
@@ -50,7 +49,7 @@ class ZenohOptions(BaseModel):
         default_factory=lambda: sorted(DEFAULT_TOPICS),
         description="derived ROS 2 topics to publish beside the raw pair and camera infos",
     )
-    images: Literal["raw", "png", "jpeg", "off"] = "raw"
+    images: Literal["raw", "png", "jpeg"] = "raw"
     depth: Literal["raw", "zstd", "off"] = "raw"
     disparity: Literal["raw", "zstd", "off"] = "raw"
     jpeg_quality: Annotated[int, Field(ge=1, le=100)] = 90
@@ -153,10 +152,7 @@ class ZenohSink:
         stamp = int(result.stamp_ns)
         with self._lock:
             if self.wanted(RESULT_KEY, stamp):
-                images = self.codecs.images != "off" and (
-                    "images" not in self.options.rate_hz or self._images_due(stamp)
-                )
-                self._put(RESULT_KEY, encode_result(result, self.codecs, images=images))
+                self._put(RESULT_KEY, encode_result(result, self.codecs))
             if self.wanted("tf_static"):
                 calib = result.calibration
                 baseline = float(calib.baseline_m) if calib is not None else None
@@ -165,14 +161,6 @@ class ZenohSink:
                 result, lambda name: self.wanted(name, stamp)
             ):
                 self._publish(message)
-
-    def _images_due(self, stamp_ns: int) -> bool:
-        hz = self.options.rate_hz["images"]
-        last = self._last_ns.get("images")
-        if last is not None and stamp_ns - last < 0.9e9 / hz:
-            return False
-        self._last_ns["images"] = stamp_ns
-        return True
 
     def write_health(self, health: dict[str, Any]) -> None:
         with self._lock:

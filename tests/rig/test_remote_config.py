@@ -63,7 +63,7 @@ def test_a_bad_remote_rig_is_refused_with_the_field(
         ({"images": "gif"}, "images"),
         ({"topics": ["scan/diagonal"]}, "topics: unknown scan/diagonal"),
         ({"rate_hz": {"scan/sideways": 5}}, "rate_hz: unknown scan/sideways"),
-        ({"rate_hz": {"images": 0}}, "rate_hz.images"),
+        ({"rate_hz": {"rigsync/result": 0}}, "rate_hz.rigsync/result"),
         ({"colour": True}, "colour"),
     ],
 )

@@ -89,7 +89,11 @@ def test_zstd_depth_keeps_millimetres_and_no_data_and_is_smaller() -> None:
     assert math.isnan(depth[3, 5])
     finite = np.isfinite(sent.result.depth_roi)
     assert np.abs(depth[finite] - sent.result.depth_roi[finite]).max() <= 0.0005 + 1e-6
-    np.testing.assert_array_equal(got["disparity"], sent.result.disparity_roi)  # lossless
+    disparity = got["disparity"]  # in the 1/16 px steps of the matcher
+    assert np.isnan(disparity[3, 5]) and np.isnan(sent.result.disparity_roi[3, 5])
+    finite = np.isfinite(sent.result.disparity_roi)
+    assert np.abs(disparity[finite] - sent.result.disparity_roi[finite]).max() <= 1 / 32 + 1e-6
+    assert np.isfinite(disparity[finite]).all()
     np.testing.assert_array_equal(got["view.left"], sent.raw[0])  # PNG is lossless
     sizes = [
         {a["name"]: a["length"] for a in decode_payload(p).header["arrays"]} for p in (raw, small)
@@ -97,31 +101,30 @@ def test_zstd_depth_keeps_millimetres_and_no_data_and_is_smaller() -> None:
     assert sizes[1]["depth"] <= 0.55 * sizes[0]["depth"], sizes  # 16 bits, then zstd
 
 
-def test_jpeg_views_are_close_and_views_may_be_left_out() -> None:
+def test_jpeg_views_are_close() -> None:
     sent = _result()
     smooth = np.tile(np.linspace(0, 255, W, dtype=np.uint8), (H, 1))
     sent.result.raw = (smooth, smooth)
     got = decode_payload(encode_result(sent, PartCodecs(images="jpeg", jpeg_quality=95))).arrays
     assert got["view.left"].shape == (H, W)
     assert np.abs(got["view.left"].astype(int) - smooth).mean() < 2.0
-    bare = decode_payload(encode_result(sent, images=False)).arrays
-    assert "view.left" not in bare and "depth" in bare
 
 
-def test_scans_only_sends_the_scans_and_no_data_in_the_images() -> None:
+def test_depth_and_disparity_off_send_the_scans_with_no_data_in_the_images() -> None:
     sent = _result()
-    payload = encode_result(sent, PartCodecs(images="off", depth="off", disparity="off"))
+    sent.result.raw = (np.zeros((2, 2), np.uint8), np.zeros((2, 2), np.uint8))
+    payload = encode_result(sent, PartCodecs(depth="off", disparity="off"))
     got = decode_payload(payload).arrays
-    assert len(payload) < 1500  # the header and two scans of a few rays
+    assert len(payload) < 2000  # the header, two scans of a few rays and two tiny views
     assert got["depth"].shape == sent.result.depth_roi.shape and np.isnan(got["depth"]).all()
-    assert np.isnan(got["disparity"]).all() and "view.left" not in got
+    assert np.isnan(got["disparity"]).all()
     np.testing.assert_array_equal(got["horizontal.ranges"], sent.horizontal.ranges)
 
 
 @pytest.mark.parametrize(
     ("codecs", "message"),
     [
-        ({"images": "gif"}, "images: expected one of raw, png, jpeg, off, got 'gif'"),
+        ({"images": "gif"}, "images: expected one of raw, png, jpeg, got 'gif'"),
         ({"depth": "png"}, "depth: expected one of raw, zstd, off, got 'png'"),
         ({"jpeg_quality": 0}, "jpeg_quality: expected 1..100, got 0"),
     ],
