@@ -205,3 +205,29 @@ def test_foxglove_benchmark_reports_each_client_count() -> None:
     assert report["meets_goal"] == all(
         r["ratio_to_no_client"] >= 0.95 for r in report["with_clients"]
     )
+
+
+def test_zenoh_benchmark_reports_each_phase_and_topic() -> None:
+    report = run("zenoh.py", "--seconds", "2", "--rate-hz", "4")
+    for phase in ("local", "remote_raw", "remote_compressed"):
+        assert set(report[phase]) == {"sim", "sim2"}
+        for figures in report[phase].values():
+            assert positive(figures["pairs_per_s"])
+            latency = figures["scan_latency_ms"]
+            assert 0 < latency["p50"] <= latency["p99"] < 60_000
+    for phase in ("remote_raw", "remote_compressed"):
+        for rig, figures in report[phase].items():
+            assert figures["rate_ratio_to_local"] == pytest.approx(
+                figures["pairs_per_s"] / report["local"][rig]["pairs_per_s"], rel=1e-6
+            )
+    raw, small = report["service_link"]["raw"], report["service_link"]["compressed"]
+    # JPEG views and 16-bit zstd depth and disparity: a fraction of the raw payload
+    assert (
+        small["sim/rigsync/result"]["kb_per_message"]
+        < 0.5 * raw["sim/rigsync/result"]["kb_per_message"]
+    )
+    topics = report["topics"]["raw"]
+    assert positive(topics["sim2/scan/horizontal"]["mb_per_s"])
+    assert topics["sim/left/image_raw"]["kb_per_message"] == pytest.approx(
+        752 * 480 / 1e3, rel=0.01
+    )

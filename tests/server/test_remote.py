@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -166,6 +167,20 @@ def test_two_agents_serve_their_rigs_through_one_service(
     # the agent's config wins: the gain it starts with, not the one set before
     cameras = client.get("/rigs/sim2/camera").json()["cameras"]
     assert cameras["left"]["auto_gain"] is True
+
+    # a cut link (the agent frozen: nothing comes, nothing is closed), then healed
+    resp = client.patch("/rigs/sim/camera", json={"auto_gain": False, "gain": 3.25})
+    assert resp.status_code == 200, resp.text
+    assert agents[0].proc is not None
+    os.kill(agents[0].proc.pid, signal.SIGSTOP)
+    try:
+        wait_until(lambda: _rig(client, "sim")["state"] == "degraded", 15, "sim degraded")
+        assert "silent for" in _rig(client, "sim")["reason"]
+    finally:
+        os.kill(agents[0].proc.pid, signal.SIGCONT)
+    wait_until(lambda: _rig(client, "sim")["state"] == "running", 30, "sim running again")
+    cameras = client.get("/rigs/sim/camera").json()["cameras"]
+    assert cameras["left"]["gain"] == 3.25 and cameras["left"]["auto_gain"] is False
 
 
 def test_the_agent_publishes_ros2_messages_with_their_type(agents: list[AgentProcess]) -> None:
