@@ -267,3 +267,12 @@ def test_a_remote_rig_records_counts_and_persists_as_a_local_one(
     assert resp.status_code == 200, resp.text
     assert "rate_hz: 4.0" in agent.config.read_text()
     assert client.get("/rigs/sim/trigger").json()["rate_hz"] == 4.0
+    # a calibration goes to the agent, and comes back from it
+    text = client.get("/rigs/sim/calibration").text
+    assert "baseline" in text or "T:" in text, text[:200]
+    yaml_type = {"content-type": "application/yaml"}
+    resp = client.put("/rigs/sim/calibration", content=text, headers=yaml_type)
+    assert resp.status_code == 200, resp.text
+    assert resp.json()["stored"].startswith(str(agent.config.parent))  # beside the agent's config
+    resp = client.put("/rigs/sim/calibration", content=b"K1: [1, 2", headers=yaml_type)
+    assert resp.status_code == 422 and resp.json()["detail"][0]["field"].startswith("calibration")
