@@ -31,12 +31,14 @@ run: $(VENV)/.installed
 system-deps:
 	@scripts/system-deps.sh
 
-# Parallel workers (pytest-xdist), one per core; a module with a module fixture
-# stays on one worker (tests/conftest.py). Each worker runs OpenCV and BLAS on
-# one thread, since workers that each spread over every core only fight for them.
-# Tests that need the package index run under CI=true or RIGSYNC_TEST_NETWORK=1
-# (CI sets CI=true).
-TEST_WORKERS ?= auto
+# Parallel workers (pytest-xdist): one per core and one more, since many tests
+# wait on a subprocess starting or a stream's next pair while another could use
+# the core (on 2 cores: 570 s with 3 workers against 600-630 s with 2). A module
+# with a module fixture stays on one worker (tests/conftest.py). Each worker runs
+# OpenCV and BLAS on one thread, since workers that each spread over every core
+# only fight for them. Tests that need the package index run under CI=true or
+# RIGSYNC_TEST_NETWORK=1 (CI sets CI=true).
+TEST_WORKERS ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
 PYTEST := OPENCV_FOR_THREADS_NUM=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
 

@@ -8,7 +8,8 @@ Three phases of ``--seconds`` each, on this machine, with the same two rigs
   and one ``rigsync serve`` with both as ``kind: remote`` rigs, every part of
   a result sent as it is;
 - ``remote_compressed``: the same with the agents' zenoh sinks set to
-  ``images: jpeg, depth: zstd, disparity: zstd``.
+  ``images: jpeg, depth: zstd, disparity: zstd`` (and the left view's JPEG
+  topic, ``left/image_raw/compressed``, for a radio link's figures).
 
 Per phase and rig: pairs per second reaching the service (its results'
 ``seq`` counted through ``GET /rigs/{rig}/scans/latest?wait=true``), and the
@@ -245,7 +246,8 @@ def main() -> None:
             folder,
             args.seconds,
             args.rate_hz,
-            "{kind: zenoh, images: jpeg, depth: zstd, disparity: zstd}",
+            "{kind: zenoh, images: jpeg, depth: zstd, disparity: zstd, topics: [depth/image_rect,"
+            " disparity, scan/horizontal, scan/vertical, left/image_raw/compressed]}",
         )
     for phase in (raw, compressed):
         for rig, figures in phase["rigs"].items():

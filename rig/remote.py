@@ -373,11 +373,6 @@ class RemoteRig(ManagedRig):
             return "degraded"
         return state
 
-    @property
-    def blind(self) -> str | None:
-        latest = self.latest
-        return latest.result.blind if latest is not None else None
-
     def health(self) -> dict[str, Any]:
         return {
             **super().health(),

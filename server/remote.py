@@ -12,6 +12,8 @@ answered here, ``degraded`` with the reason; other agent routes answer 503.
 
 from __future__ import annotations
 
+import json
+
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse, Response
 from rigsync.rig.remote import AgentError, RemoteRig
@@ -87,7 +89,23 @@ async def forward(rig: RemoteRig, conn: HTTPConnection) -> None:
         raise AgentAnswer(
             exc.status, {"content-type": "application/json"}, _detail(str(exc))
         ) from None
+    if rig.remote != rig.name and headers.get("content-type") == "application/json":
+        answer = _renamed(answer, rig.remote, rig.name)
     raise AgentAnswer(status, headers, answer)
+
+
+def _renamed(body: bytes, remote: str, name: str) -> bytes:
+    """The agent's JSON answer with its name for the rig (``name``, ``rig``
+    at the top) as this service names it."""
+    try:
+        doc = json.loads(body)
+    except ValueError:
+        return body
+    if isinstance(doc, dict):
+        for key in ("name", "rig"):
+            if doc.get(key) == remote:
+                doc[key] = name
+    return json.dumps(doc).encode()
 
 
 def _detail(text: str) -> bytes:

@@ -4,6 +4,7 @@ off, every endpoint named)."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import os
@@ -15,12 +16,15 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import cv2
 import httpx
+import numpy as np
 import pytest
 from rigsync.rig.ros2 import typestore
 from rigsync.rig.zenoh_link import open_session
 
 from tests.conftest import free_port
+from tests.server.foxglove_client import FoxgloveClient
 from tests.serving import Service, sim_at
 from tests.waiting import wait_until
 
@@ -208,14 +212,18 @@ def test_the_agent_publishes_ros2_messages_with_their_type(agents: list[AgentPro
 
 
 @pytest.fixture
-def one_agent(tmp_path: Path) -> Iterator[tuple[AgentProcess, Service]]:
+def one_agent(tmp_path: Path) -> Iterator[tuple[AgentProcess, Service, int]]:
+    """One agent, and a service with its rig as ``front`` and a Foxglove port."""
     agent = AgentProcess(tmp_path, "sim")
     config = tmp_path / "service.yaml"
-    config.write_text(f"rigs: [{{name: sim, kind: remote, connect: [{agent.endpoint}]}}]\n")
-    svc = Service(config, timeout_s=30.0)
+    config.write_text(
+        f"rigs: [{{name: front, kind: remote, rig: sim, connect: [{agent.endpoint}]}}]\n"
+    )
+    foxglove = free_port()
+    svc = Service(config, timeout_s=30.0, args=["--foxglove-port", str(foxglove)])
     try:
-        svc.wait(lambda c: _states(c) == {"sim": "running"}, "the remote rig running", START_S)
-        yield agent, svc
+        svc.wait(lambda c: _states(c) == {"front": "running"}, "the remote rig running", START_S)
+        yield agent, svc, foxglove
     finally:
         svc.stop()
         agent.stop()
@@ -233,18 +241,43 @@ def _metric(text: str, name: str, **labels: str) -> float | None:
 
 
 def test_a_remote_rig_records_counts_and_persists_as_a_local_one(
-    tmp_path: Path, one_agent: tuple[AgentProcess, Service]
+    tmp_path: Path, one_agent: tuple[AgentProcess, Service, int]
 ) -> None:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    agent, svc = one_agent
+    agent, svc, foxglove = one_agent
     client = svc.client
+    # the service's name for the agent's rig "sim"
+    assert client.get("/rigs/front").json()["name"] == "front"
+
+    # on Foxglove's live view, as a local rig's scans are
+    async def foxglove_scan() -> Any:
+        c = await FoxgloveClient.connect(f"ws://127.0.0.1:{foxglove}")
+        await c.until(lambda c: "/front/scan/horizontal" in c.topics(), 60)
+        await c.subscribe("/front/scan/horizontal")
+        await c.until(lambda c: bool(c.of("/front/scan/horizontal")), 60)
+        await c.close()
+        return c.of("/front/scan/horizontal")[-1]
+
+    scan = asyncio.run(foxglove_scan())
+    assert scan.frame_id == "front_scan_horizontal"
+    assert min(r for r in scan.ranges if math.isfinite(r)) == pytest.approx(4.0, rel=0.08)
+    # streamed from the results as they arrive: a JPEG of the left view
+    with client.stream("GET", "/rigs/front/stream/left.mjpg") as stream:
+        data = b""
+        for chunk in stream.iter_bytes():
+            data += chunk
+            if b"\xff\xd9" in data:
+                break
+    jpeg = data[data.index(b"\xff\xd8") : data.index(b"\xff\xd9") + 2]
+    image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
+    assert image.shape == (240, 376)  # the agent's small sim rig
     # recorded here, from the results the agent sent
-    resp = client.post("/rigs/sim/recording", json={"path": "flights/r.mcap", "pairs": 3})
+    resp = client.post("/rigs/front/recording", json={"path": "flights/r.mcap", "pairs": 3})
     assert resp.status_code == 201, resp.text
     done = wait_until(
-        lambda: (s := client.get("/rigs/sim/recording").json())["state"] == "stopped" and s,
+        lambda: (s := client.get("/rigs/front/recording").json())["state"] == "stopped" and s,
         60,
         "three pairs recorded",
     )
@@ -258,21 +291,21 @@ def test_a_remote_rig_records_counts_and_persists_as_a_local_one(
     assert min(r for r in scans[0].ranges if math.isfinite(r)) == pytest.approx(4.0, rel=0.08)
     # counted: the agent's books, and the latency measured on arrival here
     text = client.get("/metrics").text
-    assert _metric(text, "rigsync_rig_state", rig="sim", state="running") == 1.0
-    assert (_metric(text, "rigsync_pairs_total", rig="sim") or 0) >= 3
-    assert (_metric(text, "rigsync_trigger_pulses_total", rig="sim") or 0) >= 3
-    assert (_metric(text, "rigsync_pair_latency_seconds_count", rig="sim") or 0) >= 3
+    assert _metric(text, "rigsync_rig_state", rig="front", state="running") == 1.0
+    assert (_metric(text, "rigsync_pairs_total", rig="front") or 0) >= 3
+    assert (_metric(text, "rigsync_trigger_pulses_total", rig="front") or 0) >= 3
+    assert (_metric(text, "rigsync_pair_latency_seconds_count", rig="front") or 0) >= 3
     # ?persist=true writes the agent's config file, as its own service would
-    resp = client.patch("/rigs/sim/trigger", params={"persist": "true"}, json={"rate_hz": 4.0})
+    resp = client.patch("/rigs/front/trigger", params={"persist": "true"}, json={"rate_hz": 4.0})
     assert resp.status_code == 200, resp.text
     assert "rate_hz: 4.0" in agent.config.read_text()
-    assert client.get("/rigs/sim/trigger").json()["rate_hz"] == 4.0
+    assert client.get("/rigs/front/trigger").json()["rate_hz"] == 4.0
     # a calibration goes to the agent, and comes back from it
-    text = client.get("/rigs/sim/calibration").text
+    text = client.get("/rigs/front/calibration").text
     assert "baseline" in text or "T:" in text, text[:200]
     yaml_type = {"content-type": "application/yaml"}
-    resp = client.put("/rigs/sim/calibration", content=text, headers=yaml_type)
+    resp = client.put("/rigs/front/calibration", content=text, headers=yaml_type)
     assert resp.status_code == 200, resp.text
     assert resp.json()["stored"].startswith(str(agent.config.parent))  # beside the agent's config
-    resp = client.put("/rigs/sim/calibration", content=b"K1: [1, 2", headers=yaml_type)
+    resp = client.put("/rigs/front/calibration", content=b"K1: [1, 2", headers=yaml_type)
     assert resp.status_code == 422 and resp.json()["detail"][0]["field"].startswith("calibration")
