@@ -211,7 +211,7 @@ class RemoteRig(ManagedRig):
         self.link._image_size = size
         scans = {
             which: LaserScan(
-                **h["scans"][which],
+                **{**h["scans"][which], "frame_id": self._frame(h["scans"][which]["frame_id"])},
                 ranges=arrays[f"{which}.ranges"],
                 intensities=arrays[f"{which}.intensities"],
             )
@@ -250,6 +250,14 @@ class RemoteRig(ManagedRig):
         )
         pair = RemotePair(int(h["seq"]), stamp - self._wall_offset_ns, int(h.get("skew_ns", 0)))
         return latest, pair
+
+    def _frame(self, frame_id: str) -> str:
+        """The agent's frame (``sim_scan_horizontal``) as this rig's frames are
+        named (``front_scan_horizontal``), so they fit the frames it publishes."""
+        prefix = f"{self.remote}_"
+        if self.remote != self.name and frame_id.startswith(prefix):
+            return f"{self.name}_{frame_id.removeprefix(prefix)}"
+        return frame_id
 
     def _rectifier(self, calibration: StereoCalibration | None, size: tuple[int, int]) -> Any:
         if calibration is None or tuple(calibration.image_size) != size:
