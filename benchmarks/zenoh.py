@@ -56,8 +56,13 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+SMALL = False  # --small: 376x240 views, rendered without supersampling
+
+
 def rig_text(name: str, rate_hz: float, sink: str = "") -> str:
     text = f"  - kind: sim\n    name: {name}\n    trigger: {{port: 'sim://', rate_hz: {rate_hz}}}\n"
+    if SMALL:
+        text += "    cameras: {width: 376, height: 240}\n    sim: {supersample: 1}\n"
     return text + (f"    sinks: [{sink}]\n" if sink else "")
 
 
@@ -210,7 +215,7 @@ def remote_phase(folder: Path, seconds: float, rate_hz: float, sink: str) -> dic
     endpoints = [f"tcp/127.0.0.1:{p}" for p in ports.values()]
     try:
         with service(config) as base:
-            time.sleep(2.0)  # steady state
+            time.sleep(min(2.0, seconds))  # steady state
             # what the service's link carries, while the rates are measured
             link = KeyCounter(endpoints, "rigsync/*/rigsync/**")
             with link.counting():
@@ -219,7 +224,7 @@ def remote_phase(folder: Path, seconds: float, rate_hz: float, sink: str) -> dic
             # then every ROS 2 topic too (a subscriber to each makes the agents encode it)
             every = KeyCounter(endpoints, "rigsync/**")
             with every.counting():
-                time.sleep(max(2.0, seconds / 2))
+                time.sleep(max(1.0, seconds / 2))
             every.close()
         return {"rigs": rigs, "link": link.report(), "topics": every.report()}
     finally:
@@ -233,13 +238,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="measuring time of each phase")
     ap.add_argument("--rate-hz", type=float, default=10.0, help="each sim rig's trigger rate")
+    ap.add_argument(
+        "--small",
+        action="store_true",
+        help="376x240 rigs (a quick run: the figures are not the UAV's)",
+    )
     args = ap.parse_args()
+    global SMALL
+    SMALL = args.small
     with tempfile.TemporaryDirectory(prefix="rigsync-zenoh-") as tmp:
         folder = Path(tmp)
         local_config = folder / "local.yaml"
         local_config.write_text("rigs:\n" + "".join(rig_text(r, args.rate_hz) for r in RIGS))
         with service(local_config) as base:
-            time.sleep(2.0)
+            time.sleep(min(2.0, args.seconds))  # steady state
             local = measure(base, args.seconds)
         raw = remote_phase(folder, args.seconds, args.rate_hz, "")
         compressed = remote_phase(
@@ -258,6 +270,7 @@ def main() -> None:
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
         "seconds": args.seconds,
         "rate_hz": args.rate_hz,
+        "image_size": [376, 240] if args.small else [752, 480],
         "local": local,
         "remote_raw": raw["rigs"],
         "remote_compressed": compressed["rigs"],

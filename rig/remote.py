@@ -351,6 +351,14 @@ class RemoteRig(ManagedRig):
         snapshot = (self._agent_health or {}).get("runtime")
         return snapshot if isinstance(snapshot, dict) else None
 
+    def route_health(self) -> dict[str, Any] | None:
+        """``GET /rigs/{rig}/health`` as the agent last sent it (under this
+        rig's name), or None while it is silent: then this side's own says why."""
+        route = (self._agent_health or {}).get("route")
+        if self._silent or not isinstance(route, dict):
+            return None
+        return {**route, "name": self.name}
+
     @property
     def reason(self) -> str | None:
         if self.error is not None:

@@ -39,6 +39,7 @@ from rigsync.rig.zenoh_link import DEFAULT_LISTEN, open_session, rig_key
 from rigsync.rig.zenoh_sink import ZenohOptions, ZenohSink, parse_options
 
 from .app import create_app
+from .routes.health import rig_health
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +140,9 @@ class Agent:
                 now_state = (rig.state, rig.reason)
                 if now >= due or seen.get(name) != now_state:
                     seen[name] = now_state
-                    self.sinks[name].write_health(rig.health())
+                    # with the route's own body, which a service streams for the rig
+                    route = rig_health(rig, self.app.state.metrics)
+                    self.sinks[name].write_health({**rig.health(), "route": route})
             if now >= due:
                 due = now + HEALTH_S
             await asyncio.sleep(WATCH_S)

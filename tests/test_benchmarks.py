@@ -208,7 +208,7 @@ def test_foxglove_benchmark_reports_each_client_count() -> None:
 
 
 def test_zenoh_benchmark_reports_each_phase_and_topic() -> None:
-    report = run("zenoh.py", "--seconds", "2", "--rate-hz", "4")
+    report = run("zenoh.py", "--seconds", "1", "--rate-hz", "4", "--small")
     for phase in ("local", "remote_raw", "remote_compressed"):
         assert set(report[phase]) == {"sim", "sim2"}
         for figures in report[phase].values():
@@ -229,5 +229,5 @@ def test_zenoh_benchmark_reports_each_phase_and_topic() -> None:
     topics = report["topics"]["raw"]
     assert positive(topics["sim2/scan/horizontal"]["mb_per_s"])
     assert topics["sim/left/image_raw"]["kb_per_message"] == pytest.approx(
-        752 * 480 / 1e3, rel=0.01
+        376 * 240 / 1e3, rel=0.01
     )

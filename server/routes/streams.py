@@ -35,6 +35,7 @@ from pydantic import BaseModel, Field
 from rigsync.rig.managed import ManagedRig, RigResult
 from rigsync.rig.manager import RigManager
 from rigsync.rig.odometry import OdometryPose
+from rigsync.rig.remote import RemoteRig
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from ..api_models import RigHealth
@@ -224,7 +225,10 @@ async def health_json(stream: RigStream, metrics: RigMetrics) -> str:
     second however many clients stream it."""
 
     def make() -> str:
-        return RigHealth.model_validate(rig_health(stream.rig, metrics)).model_dump_json()
+        rig = stream.rig
+        agents = rig.route_health() if isinstance(rig, RemoteRig) else None
+        doc = agents if agents is not None else rig_health(rig, metrics)
+        return RigHealth.model_validate(doc).model_dump_json()
 
     bucket = int(time.monotonic() * 2)
     return await stream.encoded(("health", bucket), lambda: asyncio.to_thread(make))

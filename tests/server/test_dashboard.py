@@ -194,6 +194,40 @@ def test_page_loads_without_errors_and_draws_scans_and_views(page: Page) -> None
     assert "ds=foxglove-websocket" in href and f"ds.url={quote(live, safe='')}" in href
 
 
+@pytest.fixture(scope="module")
+def remote_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    """A service whose rig ``sim`` is run by an agent (``kind: remote``)."""
+    from tests.server.test_remote import AgentProcess
+
+    require_browser()
+    folder = tmp_path_factory.mktemp("remote-dashboard")
+    agent = AgentProcess(folder, "sim")
+    path = folder / "rigs.yaml"
+    path.write_text(f"rigs: [{{name: sim, kind: remote, connect: [{agent.endpoint}]}}]\n")
+    svc = Service(free_port(), config=path)
+    try:
+        svc.start()
+        yield svc
+    finally:
+        svc.close()
+        agent.stop()
+
+
+def test_a_remote_rig_is_drawn_as_a_local_one(browser: Any, remote_service: Service) -> None:
+    tab = Page(browser, remote_service)
+    try:
+        tab.wait_live()
+        tab.page.wait_for_function(
+            "document.querySelector('#gauge-pairs .value').textContent !== '-'"
+        )
+        shot = decode_png(tab.page.screenshot())
+        box, _ = geometry(tab, "scan-horizontal")
+        assert near_colour(crop(shot, box), TRACE).sum() > 100  # the agent's scans, drawn
+        assert tab.errors == []
+    finally:
+        tab.close()
+
+
 def test_page_fits_a_phone(browser: Any, service: Service) -> None:
     tab = Page(browser, service, width=390)
     try:
