@@ -84,22 +84,26 @@ def _log_level(value: str) -> str:
     return value.lower()
 
 
-def check_listen(host: str, port: int, option: str = "--port") -> None:
+def check_listen(host: str, port: int, option: str = "--port") -> socket.socket:
     """Refuse an address the service could not listen on, before any rig starts:
     a host that does not resolve, an address not on this machine, a port in use.
-    The probe binds as uvicorn will (SO_REUSEADDR) and closes at once."""
+    The socket is bound as uvicorn binds one (SO_REUSEADDR) and returned, so the
+    service keeps the port from here on: no other program, and none of the
+    service's own outgoing connections (a remote rig's), can take it meanwhile."""
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
     except (socket.gaierror, UnicodeError) as exc:
         reason = exc.strerror if isinstance(exc, socket.gaierror) else str(exc)
         raise fail(f"--host {host}: cannot resolve: {reason}") from None
     family, kind, proto, _, address = infos[0]
+    sock = socket.socket(family, kind, proto)
     try:
-        with socket.socket(family, kind, proto) as probe:
-            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            probe.bind(address)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(address)
     except OSError as exc:
+        sock.close()
         raise fail(f"--host {host} {option} {port}: cannot listen: {exc.strerror or exc}") from None
+    return sock
 
 
 @app.command()
@@ -130,7 +134,7 @@ def serve(
 ) -> None:
     """Run the service: start every rig in the config and serve it over HTTP."""
     cfg = _load_or_exit(config) if config is not None else None
-    check_listen(host, port)  # before any rig starts
+    listening = check_listen(host, port)  # before any rig starts; kept for uvicorn
     if foxglove_port is not None:
         from rigsync.rig.config import FoxgloveConfig, default_config
 
@@ -138,7 +142,9 @@ def serve(
         given = cfg.service.foxglove or FoxgloveConfig()
         cfg.service.foxglove = given.model_copy(update={"port": foxglove_port})
     if cfg is not None and cfg.service.foxglove is not None and cfg.service.foxglove.port:
-        check_listen(cfg.service.foxglove.host, cfg.service.foxglove.port, "--foxglove-port")
+        check_listen(
+            cfg.service.foxglove.host, cfg.service.foxglove.port, "--foxglove-port"
+        ).close()
     import uvicorn
     from rigsync.server.app import create_app
 
@@ -189,7 +195,7 @@ def serve(
     # signal to the handler that was there before it, after its shutdown
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: None)
-    server.run()
+    server.run(sockets=[listening])
 
 
 @app.command()
