@@ -88,6 +88,7 @@ class RemoteRig(ManagedRig):
         self._agent_settings: dict[str, Any] | None = None
         self._rectifiers: dict[tuple[int, int], Rectifier] = {}
         self._watcher: threading.Thread | None = None
+        self._reader: threading.Thread | None = None  # reading settings and calibration
         self._errors = ThreadErrors(self.name)  # of this side's threads (a recording's health)
 
     # -- lifecycle ----------------------------------------------------------------------
@@ -121,22 +122,25 @@ class RemoteRig(ManagedRig):
     def _stop_threads(self) -> list[str]:
         self._stop.set()
         watcher, self._watcher = self._watcher, None
+        reader, self._reader = self._reader, None
+        own = [t for t in (watcher, reader) if t is not None]
         with self._threads_lock:
-            threads = [*self._threads.values(), *([watcher] if watcher is not None else [])]
+            threads = [*self._threads.values(), *own]
             self._threads.clear()
             self._thread_ends.clear()
-        deadline = time.monotonic() + self.JOIN_S
-        for thread in threads:
-            thread.join(timeout=max(0.0, deadline - time.monotonic()))
+        # the session first: a query under way to a silent agent ends with it
         for sub in self._subscribers:
             try:
                 sub.undeclare()
             except Exception as exc:  # the session went first: nothing to undo
                 log.debug("rig %s: %s", self.name, exc)
         self._subscribers = []
-        if self.session is not None:
-            self.session.close()
-            self.session = None
+        session, self.session = self.session, None
+        if session is not None:
+            session.close()
+        deadline = time.monotonic() + self.JOIN_S
+        for thread in threads:
+            thread.join(timeout=max(0.0, deadline - time.monotonic()))
         stuck = self._close_sinks() + [t.name for t in threads if t.is_alive()]
         self.stuck_threads = stuck
         return stuck
@@ -277,13 +281,23 @@ class RemoteRig(ManagedRig):
                 log.warning(
                     "rig %s: agent %s silent for %.1f s", self.name, self.endpoint, silent_for
                 )
-            if self._refresh.is_set() and not self._silent:
+            reading = self._reader is not None and self._reader.is_alive()
+            if self._refresh.is_set() and not self._silent and not reading:
+                # on a thread of its own: an agent that stops answering mid-query
+                # must not keep this watcher from seeing it fall silent
                 self._refresh.clear()
-                try:
-                    self._read_agent()
-                except AgentError as exc:
-                    log.warning("rig %s: %s", self.name, exc)
-                    self._refresh.set()
+                self._reader = threading.Thread(
+                    target=self._refresh_from_agent, name=f"{self.name}-agent-read", daemon=True
+                )
+                self._reader.start()
+
+    def _refresh_from_agent(self) -> None:
+        try:
+            self._read_agent()
+        except Exception as exc:  # no answer, or a session closed by a stop under it
+            if not self._stop.is_set():
+                log.warning("rig %s: %s", self.name, exc)
+                self._refresh.set()
 
     def _read_agent(self) -> None:
         """The agent's settings and calibration, as they are now."""

@@ -108,7 +108,9 @@ def test_scans_images_depth_and_frames_are_the_rigs(service: tuple[Service, str]
             scan = svc.client.get("/rigs/sim/scans/latest")
             if scan.status_code == 200:
                 served.add(int(scan.headers["X-Rigsync-Stamp-Ns"]))
-            return all(c.of(t) for t in topics) and len(c.of("/sim/scan/horizontal")) >= 3
+            links = {t.child_frame_id for m in c.of("/tf") for t in m.transforms}
+            both = {"sim_left_optical_frame", "two_left_optical_frame"} <= links  # each rig's
+            return all(c.of(t) for t in topics) and len(c.of("/sim/scan/horizontal")) >= 3 and both
 
         await c.until(enough, 90)
         await c.close()
