@@ -82,3 +82,33 @@ def test_a_rate_limit_keeps_evenly_spaced_pairs_and_unread_topics_cost_nothing(
     assert "depth/image_rect" not in books and "rigsync/result" not in books
     assert "left/image_raw" not in books
     sink.close()
+
+
+def test_a_services_rig_with_a_zenoh_sink_publishes_beside_http(tmp_path: Any) -> None:
+    from rigsync.rig.config import load_config
+    from rigsync.rig.managed import ManagedRig
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = tmp_path / "rigs.yaml"
+    config.write_text(
+        "rigs:\n  - kind: sim\n    name: sim\n    cameras: {width: 376, height: 240}\n"
+        "    trigger: {port: 'sim://', rate_hz: 5.0}\n    sim: {supersample: 1}\n"
+        f"    sinks: [{{kind: zenoh, listen: ['{endpoint}']}}]\n"
+    )
+    rig = ManagedRig(load_config(config).rigs[0], 0)
+    there = open_session(connect=[endpoint])
+    got = Received()
+    sub = there.declare_subscriber("rigsync/sim/**", got)
+    rig.start()
+    try:
+        wanted = {"rigsync/sim/scan/horizontal", "rigsync/sim/rigsync/health"}
+        wait_until(lambda: wanted <= set(got.keys), 60, "a scan and a health message")
+        assert rig.error is None and rig.state == "running"
+    finally:
+        rig.stop()
+        rig.close()
+        sub.undeclare()
+        there.close()
+    scan = got.payloads[got.keys.index("rigsync/sim/scan/horizontal")]
+    message = typestore().deserialize_cdr(scan, "sensor_msgs/msg/LaserScan")
+    assert message.header.frame_id == "sim_scan_horizontal"
