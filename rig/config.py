@@ -678,6 +678,9 @@ def resolve_paths(config: ConfigFile, base_dir: Path) -> None:
             rig.calibration = base_dir / rig.calibration
         if rig.range_curve is not None and not rig.range_curve.is_absolute():
             rig.range_curve = base_dir / rig.range_curve
+        zenoh_config = getattr(rig, "zenoh_config", None)  # a remote rig's Zenoh file
+        if isinstance(zenoh_config, Path) and not zenoh_config.is_absolute():
+            rig.zenoh_config = base_dir / zenoh_config  # type: ignore[attr-defined]
 
 
 MAX_CONFIG_BYTES = 16 << 20  # a rig config is kilobytes; anything this large is not one

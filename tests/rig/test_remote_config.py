@@ -26,6 +26,11 @@ def test_a_remote_rig_names_its_agent_and_its_agents_name_for_it(tmp_path: Path)
     assert rig.remote_name == "front"  # type: ignore[attr-defined]
     rig = _load(tmp_path, "{name: front, kind: remote, connect: ['tcp/[::1]:7447'], rig: sim}")
     assert rig.remote_name == "sim"  # type: ignore[attr-defined]
+    # a Zenoh config file beside the config, as every path of a config is
+    rig = _load(
+        tmp_path, "{name: a, kind: remote, connect: [tcp/127.0.0.1:1], zenoh_config: z.json5}"
+    )
+    assert rig.zenoh_config == tmp_path / "z.json5"  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize(
