@@ -12,10 +12,11 @@ Every key of rig ``<rig>`` is under ``rigsync/<rig>/`` (:func:`rig_key`):
                                        state change
 ``rigsync/<rig>/rigsync/settings``     the settings in force (JSON), at each change
 ``rigsync/<rig>/rigsync/agent``        the agent's liveliness token
-queryables under ``rigsync/<rig>/rigsync/``: ``state``, ``settings``,
-``calibration`` (GET as YAML; a payload replaces it), ``set`` (a change,
-as a ROS 2 ``/<ns>/set`` request) and ``http`` (the service's proxy)
 =====================================  ==========================================
+
+and the agent's queryables under ``rigsync/<rig>/rigsync/``: ``state``,
+``settings``, ``calibration`` (as YAML; a payload replaces it), ``set`` (a
+change, as a ROS 2 ``/<ns>/set`` request) and ``http`` (the service's proxy).
 
 Sessions run in peer mode with multicast scouting off: an agent listens where
 it is told (``tcp/127.0.0.1:7447`` by default), a service connects to the
