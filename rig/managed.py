@@ -306,12 +306,7 @@ class ManagedRig:
         )
         self._stop.clear()
         # the sinks before the first pair: each gets every result, the settings first
-        entries = [
-            {**e.options(), "kind": e.kind, "name": e.name, "queue_size": e.queue_size}
-            for e in self.config.sinks
-        ]
-        self.sinks = open_sinks(self.name, entries, self._kept)
-        self._keep_sinks(entries)
+        self._open_sinks()
         self._offer_settings()
         # the sinks get the settings again with the first pair: the cameras' own
         # values (the config's until they are open) and who the devices are
@@ -997,10 +992,7 @@ class ManagedRig:
             obstacle_report=self.obstacles,
             pair=pair,
         )
-        self._latency_ms.append((self.clock.monotonic_ns() - pair.stamp_ns) / 1e6)
-        for stage, ms in result.timings_ms.items():
-            self._stage_ms.setdefault(stage, deque(maxlen=self.LATENCY_WINDOW)).append(ms)
-        self._result_times.append(self.clock.monotonic())
+        self._count((self.clock.monotonic_ns() - pair.stamp_ns) / 1e6, result.timings_ms)
         self._settings_with(pair.seq, result.stamp_ns)
         for runner in (*self._attached, *self.sinks):
             runner.offer("write", latest)
@@ -1012,7 +1004,23 @@ class ManagedRig:
         for paced in self._paced:
             paced(pair)
 
+    def _count(self, latency_ms: float, timings_ms: dict[str, float]) -> None:
+        """A published result's latency, stage times and time, for the rig's figures."""
+        self._latency_ms.append(latency_ms)
+        for stage, ms in timings_ms.items():
+            self._stage_ms.setdefault(stage, deque(maxlen=self.LATENCY_WINDOW)).append(ms)
+        self._result_times.append(self.clock.monotonic())
+
     # -- sinks ------------------------------------------------------------------------
+    def _open_sinks(self) -> None:
+        """A runner for each of the config's ``sinks:`` (those that span runs kept)."""
+        entries = [
+            {**e.options(), "kind": e.kind, "name": e.name, "queue_size": e.queue_size}
+            for e in self.config.sinks
+        ]
+        self.sinks = open_sinks(self.name, entries, self._kept)
+        self._keep_sinks(entries)
+
     def attach(self, name: str, sink: Any, *, inline: bool = True) -> SinkRunner:
         """Give ``sink`` every result of this rig from now on, over stops and
         starts: on the publishing thread (``inline``) for the service's own

@@ -25,7 +25,6 @@ import math
 import tempfile
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -41,7 +40,6 @@ from rigsync.sync.errors import ThreadErrors
 
 from .managed import ManagedRig, ObstacleReport
 from .result import RigResult
-from .sinks import open_sinks
 from .wire import decode_payload
 from .zenoh_link import open_session, rig_key
 from .zenoh_sink import HEALTH_KEY, RESULT_KEY, SETTINGS_KEY
@@ -109,12 +107,7 @@ class RemoteRig(ManagedRig):
         self._heard = None
         self._silent = True
         self._refresh.set()
-        entries = [
-            {**e.options(), "kind": e.kind, "name": e.name, "queue_size": e.queue_size}
-            for e in self.config.sinks
-        ]
-        self.sinks = open_sinks(self.name, entries, self._kept)
-        self._keep_sinks(entries)
+        self._open_sinks()
         self._started = True
         self._watcher = threading.Thread(target=self._watch, name=f"{self.name}-agent", daemon=True)
         self._watcher.start()
@@ -198,10 +191,7 @@ class RemoteRig(ManagedRig):
         except (ValueError, KeyError, TypeError) as exc:
             log.warning("rig %s: a result that cannot be read: %s", self.name, exc)
             return
-        self._latency_ms.append((time.time_ns() - latest.stamp_ns) / 1e6)
-        for stage, ms in latest.timings_ms.items():
-            self._stage_ms.setdefault(stage, deque(maxlen=self.LATENCY_WINDOW)).append(ms)
-        self._result_times.append(self.clock.monotonic())
+        self._count((time.time_ns() - latest.stamp_ns) / 1e6, latest.timings_ms)
         self.obstacles = latest.obstacle_report
         for runner in (*self._attached, *self.sinks):
             runner.offer("write", latest)

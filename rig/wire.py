@@ -24,6 +24,7 @@ from the network is data, never code). Codecs, chosen per part for the link
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import struct
@@ -123,27 +124,18 @@ def _decode(data: memoryview, spec: Mapping[str, Any]) -> np.ndarray:
 
 
 def _scan(scan: Any) -> dict[str, Any]:
-    return {
-        "stamp_ns": int(scan.stamp_ns),
-        "frame_id": scan.frame_id,
-        **{
-            k: float(getattr(scan, k))
-            for k in (
-                "angle_min",
-                "angle_max",
-                "angle_increment",
-                "time_increment",
-                "scan_time",
-                "range_min",
-                "range_max",
-            )
-        },
+    """A :class:`~rigsync.depth.scans.LaserScan`'s fields but its arrays, which
+    travel as arrays."""
+    values = {
+        f.name: getattr(scan, f.name)
+        for f in dataclasses.fields(scan)
+        if f.name not in ("ranges", "intensities")
     }
+    return {k: v.item() if isinstance(v, np.generic) else v for k, v in values.items()}
 
 
-def encode_result(result: Any, codecs: PartCodecs = PartCodecs(), *, images: bool = True) -> bytes:
-    """One payload of a :class:`~rigsync.rig.result.RigResult`; ``images``
-    False leaves the views out (a rate limit on them)."""
+def encode_result(result: Any, codecs: PartCodecs = PartCodecs()) -> bytes:
+    """One payload of a :class:`~rigsync.rig.result.RigResult`."""
     inner = result.result
     arrays: list[tuple[dict[str, Any], bytes]] = []
 

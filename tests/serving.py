@@ -133,15 +133,22 @@ class Service:
 
     def stop(self) -> None:
         self.client.close()
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        stop_process(self.proc)
         self._reader.join(timeout=5)
         if self._folder is not None:
             self._folder.cleanup()
+
+
+def stop_process(proc: subprocess.Popen[str]) -> None:
+    """SIGTERM, and SIGKILL if it has not exited 20 s later."""
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 def sim_at(rate_hz: float, *, small: bool = False) -> str:

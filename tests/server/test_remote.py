@@ -25,7 +25,7 @@ from rigsync.rig.zenoh_link import open_session
 
 from tests.conftest import free_port
 from tests.server.foxglove_client import FoxgloveClient
-from tests.serving import Service, sim_at
+from tests.serving import Service, sim_at, stop_process
 from tests.waiting import wait_until
 
 START_S = 90.0  # two agents and a service importing at once on two loaded cores
@@ -65,13 +65,8 @@ class AgentProcess:
         threading.Thread(target=lambda: self.lines.extend(proc.stdout or []), daemon=True).start()
 
     def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        if self.proc is not None:
+            stop_process(self.proc)
 
     @property
     def output(self) -> str:
