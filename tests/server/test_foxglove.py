@@ -205,7 +205,8 @@ def test_a_stalled_client_costs_another_nothing(service: tuple[Service, str]) ->
     # the rig went on processing meanwhile (15 scans came, and as many pairs at least)
     processed = svc.client.get("/rigs/sim").json()["health"]["runtime"]["processed"]
     assert processed - first >= 14
-    assert svc.client.get("/rigs/sim").json()["state"] == "running"
+    rig = svc.client.get("/rigs/sim").json()
+    assert rig["state"] == "running", rig["reason"]
 
 
 def test_a_closed_service_keeps_the_live_view_on_loopback() -> None:
