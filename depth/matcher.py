@@ -24,7 +24,8 @@ import numpy as np
 
 from .params import MatcherParams, single_threaded
 from .prefilter import apply_prefilter
-from .texture import contrast_window, local_contrast, mask_untextured
+from .refine import fill_rows, left_right_check, untextured
+from .texture import contrast_window, local_contrast
 
 _MODES = {
     "sgbm": cv2.StereoSGBM_MODE_SGBM,
@@ -132,9 +133,11 @@ class Matcher:
     a pool of ``strips - 1`` threads named ``thread_name_prefix``, made at
     the first split match and shut down by :meth:`close`.
 
-    Texture: pixels whose left-view block has a local contrast below
-    ``min_contrast`` get no disparity (see :mod:`depth.texture`); it is
-    measured on the views as they came, since a pre-filter
+    Refinement (:mod:`depth.refine`): a left-right check on the mirrored
+    pair (``lr_check``), a texture gate (pixels of the left view whose block
+    has no texture beyond its noise, or, with ``min_contrast`` set, a local
+    contrast below it, get no disparity) and row hole filling
+    (``fill_gap``). The texture is measured on the views as they came, since a pre-filter
     (``prefilter``, :mod:`depth.prefilter`, applied to the matched columns
     just before matching) can stretch sensor noise into apparent texture.
     """
@@ -224,7 +227,7 @@ class Matcher:
         """Disparity (float32 px, NaN = none) of columns ``[x0, x1)`` of two
         rectified bands of rows (full image width). ``contrast``: the local
         contrast of ``left[:, x0:x1]`` (:meth:`contrast`), when the caller has
-        it already; otherwise it is computed here (unless ``min_contrast`` is 0)."""
+        it already; otherwise it is computed here (unless the gate is off)."""
         if self._closed:
             raise RuntimeError("matcher is closed")
         pad = self.pad
@@ -238,17 +241,49 @@ class Matcher:
         if extra > 0:
             lv = cv2.copyMakeBorder(lv, 0, 0, extra, 0, cv2.BORDER_REPLICATE)
             rv = cv2.copyMakeBorder(rv, 0, 0, extra, 0, cv2.BORDER_REPLICATE)
-        disp = fixed_to_float(self._compute_fixed(lv, rv), self.params.min_disparity)[:, pad:]
+        p = self.params
+        disp = fixed_to_float(self._compute_fixed(lv, rv), p.min_disparity)[:, pad:]
         if extra > 0:
             # the partner must lie inside the real image, with its whole block
-            reach = np.arange(x1 - x0, dtype=np.float32) + real - self.params.block_size // 2
+            reach = np.arange(x1 - x0, dtype=np.float32) + real - p.block_size // 2
             with np.errstate(invalid="ignore"):
                 disp[disp > reach[None, :]] = np.nan
-        if self.params.min_contrast > 0:
-            if contrast is None:
-                contrast = self.contrast(left[:, x0:x1])
-            mask_untextured(disp, contrast, self.params.min_contrast)
+        if p.lr_check:
+            left_right_check(disp, self._right_disparity(lv, rv)[:, pad:], p.lr_tolerance)
+        gate = self._untextured(left[:, x0:x1], contrast)
+        if gate is not None:
+            disp[gate] = np.nan
+        if p.fill_gap > 0:
+            fill_rows(disp, p.fill_gap, x0, p.block_size)
+            if gate is not None:  # a fill reaches no pixel the gate took
+                disp[gate] = np.nan
         return disp
+
+    def _right_disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """The right view's disparity (float px) of two matcher inputs: the
+        mirrored pair matched, padded on the mirrored left (the right edge)
+        whatever ``left_edge`` says, so the right view's edge has a disparity
+        to check the left view's against."""
+        pad = max(0, self.params.min_disparity + self.num_disparities)
+        ml, mr = right[:, ::-1], left[:, ::-1]
+        if pad:
+            ml = cv2.copyMakeBorder(ml, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+            mr = cv2.copyMakeBorder(mr, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+        else:
+            ml, mr = ml.copy(), mr.copy()
+        raw = self._compute_fixed(ml, mr)[:, pad:]
+        return fixed_to_float(raw, self.params.min_disparity)[:, ::-1]
+
+    def _untextured(self, band: np.ndarray, contrast: np.ndarray | None) -> np.ndarray | None:
+        """The texture gate's mask of a band's columns, None when it is off."""
+        p = self.params
+        if p.min_contrast == 0:
+            return None
+        if contrast is None:
+            contrast = self.contrast(band)
+        if p.min_contrast is not None:
+            return contrast < np.float32(p.min_contrast)
+        return untextured(band, contrast, contrast_window(p), p.noise_factor)
 
     def _compute_fixed(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """OpenCV's 16x fixed-point disparity of two views, strip by strip."""

@@ -86,9 +86,19 @@ class MatcherParams(BaseModel):
     pre_filter_type: Literal["xsobel", "normalized_response"] = "xsobel"
     pre_filter_size: Annotated[int, Field(ge=5, le=255)] = 9
     texture_threshold: Annotated[int, Field(ge=0)] = 10
-    # every algorithm: a pixel whose block (block_size, at least 3x3) has a grey-level
-    # standard deviation below min_contrast has no disparity (0 disables); see depth.texture
-    min_contrast: Annotated[float, Field(ge=0.0, le=255.0)] = 2.0
+    # every algorithm: a pixel without texture has no disparity. None (the default):
+    # the noise-aware gate of depth.refine, a block whose grey-level spread is within
+    # noise_factor of its own noise; a number: a fixed threshold on the spread of the
+    # block (block_size, at least 3x3) instead, in grey levels (0 disables the gate)
+    min_contrast: Annotated[float, Field(ge=0.0, le=255.0)] | None = None
+    noise_factor: Annotated[float, Field(ge=1.0, le=10.0)] = 1.3
+    # the right view's disparity (the mirrored pair matched again) must map each
+    # pixel back within lr_tolerance px; off saves the second match
+    lr_check: bool = True
+    lr_tolerance: Annotated[float, Field(gt=0.0, le=16.0)] = 0.5
+    # row gaps of at most fill_gap px take the farther neighbour; the left edge's
+    # out-of-view pixels take the first disparity for 2 * fill_gap px (0 disables)
+    fill_gap: Annotated[int, Field(ge=0, le=256)] = 8
     # a pair is blind (no information: scans NaN, hint unknown) when a view's mean
     # local contrast is below blind_contrast or the share of matched pixels is below
     # blind_valid_fraction (0 disables each)

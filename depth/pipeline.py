@@ -279,7 +279,7 @@ def match_checked(
     obstacles) can take it for a surface."""
     p = matcher.params
     lc = contrast = None
-    if p.min_contrast > 0 or p.blind_contrast > 0:
+    if p.min_contrast != 0 or p.blind_contrast > 0:
         lc = matcher.contrast(left[:, x0:x1])
         rc = matcher.contrast(right[:, x0:x1])
         contrast = (view_contrast(lc), view_contrast(rc))

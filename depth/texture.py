@@ -52,12 +52,6 @@ def view_contrast(contrast: np.ndarray) -> float:
     return float(cv2.mean(contrast)[0])
 
 
-def mask_untextured(disparity: np.ndarray, contrast: np.ndarray, threshold: float) -> None:
-    """Set ``disparity`` NaN in place where ``contrast`` is below ``threshold``."""
-    if threshold > 0:
-        disparity[contrast < np.float32(threshold)] = np.nan
-
-
 def blind_reason(
     contrast: tuple[float, float] | None, valid_fraction: float, p: MatcherParams
 ) -> str | None:

@@ -1,0 +1,110 @@
+"""What SGBM leaves, refined: a left-right check, a noise-aware texture gate
+and hole filling along rows.
+
+Why. Measured on Middlebury 2003 teddy and cones (quarter size, 64
+disparities, block 5; ``docs/tuning.md``), SGBM's own result is 87 % dense
+with 6.1 % / 4.6 % of its pixels more than 2 px off, and a fixed grey-level
+texture gate either cost 14 % of that density (threshold 2.0) or let a
+uniform, noisy region through (threshold 1.0: 34 % of it). Three steps
+change that:
+
+* **Left-right check.** The right view's disparity, matched on the mirrored
+  pair, must map each left pixel back to itself within ``lr_tolerance`` px
+  (floats, so the tolerance is sub-pixel). It removes what occlusions and
+  mismatches leave (error 6.1 % -> 4.8 % on teddy, 4.6 % -> 3.6 % on cones),
+  at the cost of a second match.
+* **Noise-aware texture gate.** A pixel has no texture when its block's
+  grey-level spread is what white sensor noise of the *same place* would
+  give: the block's standard deviation is below ``noise_factor`` times the
+  RMS of a noise-only high-pass (the 3x3 kernel of Immerkær's noise
+  estimator, unit gain for white noise) over the block. Real texture, even
+  faint, carries low frequencies the high-pass does not see, so its ratio is
+  well above 1; white noise sits at 1 whatever its level. SGBM fills small
+  flat patches between textured edges correctly from their borders, so a
+  pixel is gated only where most of its neighbourhood (``3 x`` the block) is
+  noise-like, and the gated region is grown by half a block and one pixel to
+  reach its rim: large uniform regions, not the faint patch inside a
+  textured object.
+* **Filling.** A row gap of at most ``fill_gap`` px bounded on both sides
+  takes the farther (smaller) of the two disparities, as an occlusion does;
+  the pixels left of a row's first disparity, whose partner lies outside
+  the right view, take that disparity for up to ``2 * fill_gap`` px.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .texture import grey
+
+# Immerkær's kernel over 6: its response to white noise of std s has std s
+_HIGH_PASS = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32) / 6.0
+# below this spread (grey levels) a block is flat whatever the high-pass says
+# (a noise-free uniform block has both at 0)
+FLAT_FLOOR = 0.5
+# a pixel is gated when at least this share of its neighbourhood is noise-like
+NOISE_SHARE = 0.6
+
+
+def noise_level(view: np.ndarray, window: int) -> np.ndarray:
+    """Per pixel, the RMS (grey levels) of the noise-only high-pass over the
+    ``window`` x ``window`` block: the local noise a block's spread is
+    compared with."""
+    h = cv2.filter2D(grey(view).astype(np.float32), -1, _HIGH_PASS, borderType=cv2.BORDER_REFLECT)
+    return cv2.sqrt(cv2.boxFilter(cv2.multiply(h, h), -1, (window, window)))
+
+
+def untextured(view: np.ndarray, contrast: np.ndarray, window: int, factor: float) -> np.ndarray:
+    """Where ``view`` (whose per-pixel block spread is ``contrast``,
+    :func:`texture.local_contrast`) has no texture beyond its noise: a mask
+    of the pixels whose neighbourhood of ``3 * window`` is mostly noise-like."""
+    noise = noise_level(view, window)
+    noise_like = (contrast < cv2.max(noise * np.float32(factor), FLAT_FLOOR)).astype(np.float32)
+    reach = 3 * window
+    share = cv2.boxFilter(noise_like, -1, (reach, reach))
+    gated = (share >= NOISE_SHARE).astype(np.uint8)
+    # the block's spread and the share both see textured neighbours, which leaves a
+    # uniform region's rim (half a block and more) ungated: grow the mask back over it
+    grow = 2 * (window // 2 + 2) + 1
+    return cv2.dilate(gated, np.ones((grow, grow), np.uint8)).astype(bool)
+
+
+def left_right_check(left: np.ndarray, right: np.ndarray, tolerance: float) -> None:
+    """Set ``left``'s disparity NaN in place where the right view's disparity
+    ``right`` (same columns) at the partner ``x - d`` differs by more than
+    ``tolerance`` px. Partners outside the band are left unchecked."""
+    w = left.shape[1]
+    cols = np.arange(w, dtype=np.float32)[None, :]
+    with np.errstate(invalid="ignore"):
+        partner = np.rint(cols - left)
+        inside = (partner >= 0) & (partner < w)
+    idx = np.where(inside, partner, 0).astype(np.intp)
+    seen = np.take_along_axis(right, idx, axis=1)
+    with np.errstate(invalid="ignore"):
+        agree = np.abs(seen - left) <= tolerance
+    left[inside & ~agree] = np.nan
+
+
+def fill_rows(disparity: np.ndarray, gap: int, first_column: int, block_size: int) -> None:
+    """Fill holes along rows in place (see the module docstring): gaps of at
+    most ``gap`` px bounded on both sides take the smaller neighbour; pixels
+    left of a row's first disparity take it, for up to ``2 * gap`` px, when
+    that disparity says their partner lies left of the right view (its
+    column, ``first_column`` plus its index, minus half a block, is at most it)."""
+    if gap <= 0:
+        return
+    h, w = disparity.shape
+    valid = np.isfinite(disparity)
+    cols = np.broadcast_to(np.arange(w), (h, w))
+    prev = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)
+    nxt = np.minimum.accumulate(np.where(valid, cols, w)[:, ::-1], axis=1)[:, ::-1]
+    rows = np.arange(h)[:, None]
+    left_val = disparity[rows, np.clip(prev, 0, w - 1)]
+    right_val = disparity[rows, np.clip(nxt, 0, w - 1)]
+    hole = ~valid
+    bounded = hole & (prev >= 0) & (nxt < w) & (nxt - prev - 1 <= gap)
+    out_of_view = right_val >= first_column + nxt - block_size // 2
+    edge = hole & (prev < 0) & (nxt < w) & (nxt - cols <= 2 * gap) & out_of_view
+    disparity[bounded] = np.minimum(left_val, right_val)[bounded]
+    disparity[edge] = right_val[edge]
