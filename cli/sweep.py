@@ -491,6 +491,25 @@ def _table(runs: Sequence[Run], grid: dict[str, list[Any]], title: str) -> None:
     table_console().print(t)
 
 
+def _middlebury_table(runs: Sequence[Run], grid: dict[str, list[Any]], title: str) -> None:
+    """Density and bad 2.0 as Middlebury's tables give them, per run."""
+    t = Table(title=escape(f"{title}: Middlebury-style"))
+    for p in grid:
+        t.add_column(p, no_wrap=True)
+    for col in ("density %", "bad 2.0 % (matched)", "bad 2.0 % (all)", "avg err px"):
+        t.add_column(col, justify="right", no_wrap=True)
+    for run in runs:
+        m = run.metrics
+        t.add_row(
+            *(escape(str(run.params[p])) for p in grid),
+            _pct(m.get("density")),
+            _pct(m.get("bad_2px")),
+            _pct(m.get("bad_2px_all")),
+            _num(m.get("avg_err_px")),
+        )
+    table_console().print(t)
+
+
 # -- the commands --------------------------------------------------------------------------
 
 
@@ -720,6 +739,8 @@ def sweep_command(
     _write_csv(out / "sweep.csv", runs)
     if not quiet:
         _table(runs, grid, f"sweep of {source.name}, median of {repeat} -> {out}")
+        if any("bad_2px" in run.metrics for run in runs):
+            _middlebury_table(runs, grid, f"sweep of {source.name}")
     line(f"{out}: {len(runs)} runs, sweep.json, sweep.csv, {len(plots)} plots")
 
 

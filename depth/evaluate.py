@@ -22,6 +22,9 @@ known, inside the matcher's ROI and the optional mask):
   (Middlebury's convention: a hole is not a correct match);
 * ``noise``: share of the pixels *with* a disparity that are more than 3 px
   off, the false matches a point cloud would carry;
+* ``bad_2px`` / ``bad_2px_all`` / ``avg_err_px``: Middlebury's "bad 2.0", the
+  share more than 2 px off of the pixels with a disparity / of all evaluated
+  pixels (a hole counts as bad), and the mean absolute error;
 * ``depth_rel_err_median``: median of ``|z - z_true| / z_true`` over pixels with both.
 
 Reference distances (the ZED study's box at 5-21 ft) come as a CSV with
@@ -55,6 +58,8 @@ TruthKind = Literal["disparity", "depth"]
 STAGES = ("load", "rectify", "match", "depth", "scans", "total")
 # the disparity error beyond which a match is a false one (the underwater study's 3 px)
 BAD_PX = 3.0
+# the threshold of the Middlebury-style table (its "bad 2.0")
+MIDDLEBURY_BAD_PX = 2.0
 
 
 # -- files ---------------------------------------------------------------------------------
@@ -197,6 +202,10 @@ def disparity_metrics(
         "within_1px": float((e <= 1.0).sum()) / n if n else nan,
         "within_3px": float((e <= BAD_PX).sum()) / n if n else nan,
         "noise": float((e > BAD_PX).sum()) / e.size if e.size else nan,
+        # Middlebury's bad 2.0: of the matched pixels, and of all (a hole is bad)
+        "bad_2px": float((e > MIDDLEBURY_BAD_PX).sum()) / e.size if e.size else nan,
+        "bad_2px_all": float(n - (e <= MIDDLEBURY_BAD_PX).sum()) / n if n else nan,
+        "avg_err_px": float(np.mean(e)) if e.size else nan,
     }
     if depth is not None and truth_depth is not None:
         both = evaluated & np.isfinite(depth) & np.isfinite(truth_depth)

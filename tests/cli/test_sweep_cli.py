@@ -159,7 +159,7 @@ def test_sweep_on_files_uses_the_given_truth(tmp_path: Path) -> None:
     truth = np.where(pair.nonoccluded, pair.truth_disparity, np.inf).astype(np.float32)
     write_pfm(tmp_path / "disp0.pfm", truth)
     write_pfm(tmp_path / "off.pfm", truth + 5)
-    within = {}
+    within, bad = {}, {}
     for name in ("disp0", "off"):
         out = tmp_path / name
         res = runner.invoke(
@@ -189,8 +189,12 @@ def test_sweep_on_files_uses_the_given_truth(tmp_path: Path) -> None:
         runs = json.loads((out / "sweep.json").read_text())["runs"]
         assert [r["params"]["algorithm"] for r in runs] == ["bm", "sgbm"]
         within[name] = [r["metrics"]["within_3px"] for r in runs]
+        bad[name] = [r["metrics"]["bad_2px"] for r in runs]
     assert min(within["disp0"]) > 0.8
     assert max(within["off"]) < 0.1
+    # the Middlebury-style figures: 5 px off is bad at 2 px for (nearly) every pixel
+    assert max(bad["disp0"]) < 0.1
+    assert min(bad["off"]) > 0.9
 
 
 @pytest.mark.parametrize(

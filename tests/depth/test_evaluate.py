@@ -112,6 +112,10 @@ def test_metrics_on_a_hand_made_case() -> None:
     assert m["within_1px"] == pytest.approx(5 / 11)  # 0, .5, 0, 1, 1
     assert m["within_3px"] == pytest.approx(7 / 11)  # and 2, 2.5
     assert m["noise"] == pytest.approx(2 / 9)  # 5 and 20 px off, of the 9 matched
+    # Middlebury's bad 2.0: 2.5, 5 and 20 px off (2 is not bad), of the matched / of all
+    assert m["bad_2px"] == pytest.approx(3 / 9)
+    assert m["bad_2px_all"] == pytest.approx((3 + 2) / 11)  # the two holes count
+    assert m["avg_err_px"] == pytest.approx(errors.mean())
 
     mask = np.zeros_like(truth, dtype=bool)
     mask[0, :3] = True
