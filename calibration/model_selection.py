@@ -22,7 +22,7 @@ board is detected once, by the caller.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -33,6 +33,11 @@ from .model import StereoCalibration
 from .rectify import row_diffs
 
 CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-9)
+# a leave-one-out fold starts from the whole set's fit, one view away from its
+# minimum: 30 iterations to 1e-6 move its held-out row error by under 0.002 px
+# (a real 13-view set), where the full criteria cost 5-7x as much with one
+# focal length shared (1.1-1.5 s a fold against 0.2 s)
+FOLD_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-6)
 _CONSTRAINED = cv2.CALIB_FIX_ASPECT_RATIO | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3
 
 
@@ -104,6 +109,7 @@ def fit(
     right: Sequence[np.ndarray],
     size: tuple[int, int],
     start: StereoCalibration | None = None,
+    criteria: tuple[int, int, float] = CRITERIA,
 ) -> Fit:
     """Each camera alone (``calibrateCamera``), then ``stereoCalibrate`` refining
     everything from there, under the candidate's constraints.
@@ -134,7 +140,7 @@ def fit(
     # R, T: None (outputs), which the binding takes and the stubs do not allow
     rms, K1, D1, K2, D2, R, T, _E, _F, _rv, _tv, per_view = cv2.stereoCalibrateExtended(  # type: ignore[call-overload]
         obj, left, right, Ks[0], Ds[0], Ks[1], Ds[1], size, None, None, flags=flags,
-        criteria=CRITERIA,
+        criteria=criteria,
     )  # fmt: skip
     n = candidate.n_coeffs  # OpenCV 5 returns 14 coefficients, zero past the model's
     calib = StereoCalibration(size, K1, D1.ravel()[:n], K2, D2.ravel()[:n], R, T.ravel())
@@ -185,6 +191,8 @@ class Selection:
     candidates: list[CandidateScore]
     folds: int
     seconds: float
+    # the chosen model fitted to every view (what the caller would fit next)
+    fit: Fit | None = field(default=None, repr=False, compare=False)
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -213,9 +221,12 @@ def select_model(
     alpha: float = 0.0,
     max_folds: int = 20,
     workers: int | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> Selection:
     """Score every candidate by leave-one-view-out error and pick one (see the
-    module docstring for the rule). Needs at least 4 views (3 to fit, 1 held out)."""
+    module docstring for the rule). Needs at least 4 views (3 to fit, 1 held out).
+    ``progress(what, done, total)`` is called as each fit ends, from the
+    calling thread."""
     import time
 
     t0 = time.perf_counter()
@@ -233,7 +244,7 @@ def select_model(
         try:
             f = fit(
                 cand, [obj] * len(keep), [left[i] for i in keep], [right[i] for i in keep], size,
-                start=whole.calib,
+                start=whole.calib, criteria=FOLD_CRITERIA,
             )  # fmt: skip
             dy = row_diffs(f.calib, f.calib.rectify(alpha), left[k], right[k])
             rep = reprojection(f.calib, obj, left[k], right[k])
@@ -248,10 +259,22 @@ def select_model(
             return " ".join(str(exc).split())[:200]
 
     jobs = [(c, k) for c in candidates for k in folds]
+    total = len(candidates) + len(jobs)
+
+    def tell(what: str, done: int) -> None:
+        if progress is not None:
+            progress(what, done, total)
+
     with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 2) as pool:
-        fulls = list(pool.map(full, candidates))
+        fulls = []
+        for c, f in zip(candidates, pool.map(full, candidates), strict=True):
+            fulls.append(f)
+            tell(f"{c.name}, all {n} views", len(fulls))
         by_name = {c.name: f for c, f in zip(candidates, fulls, strict=True)}
-        results = list(pool.map(one, jobs))
+        results = []
+        for (c, k), r in zip(jobs, pool.map(one, jobs), strict=True):
+            results.append(r)
+            tell(f"{c.name}, view {k + 1} of {n} held out", len(fulls) + len(results))
     scores: list[CandidateScore] = []
     for cand, whole in zip(candidates, fulls, strict=True):
         mine = [r for r in results if r[0] == cand.name]
@@ -277,7 +300,15 @@ def select_model(
             score.heldout_reproj_px = float(np.sqrt(np.mean(rep**2)))
         scores.append(score)
     chosen, why = _choose(scores)
-    return Selection(chosen, why, scores, len(folds), time.perf_counter() - t0)
+    picked = by_name[chosen]
+    return Selection(
+        chosen,
+        why,
+        scores,
+        len(folds),
+        time.perf_counter() - t0,
+        picked if isinstance(picked, Fit) else None,
+    )
 
 
 def _choose(scores: list[CandidateScore]) -> tuple[str, str]:

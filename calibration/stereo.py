@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import datetime as dt
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -130,13 +131,15 @@ def calibrate(
     max_folds: int = 12,
     pairs_found: int | None = None,
     rejected: list[dict[str, str]] | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> tuple[StereoCalibration, CalibrationReport]:
     """Calibrate from corner pairs; raises ValueError with too few views.
 
     ``model="auto"`` drops outlier views under the full plumb_bob model, then
     lets :func:`calibration.model_selection.select_model` choose the lens model
     by leave-one-view-out error (with 4 views or more); any other name forces
-    that model."""
+    that model. ``progress(what, done, total)`` hears of each model fit of the
+    selection as it ends."""
     t0 = time.perf_counter()
     if len(views) < 3:
         raise ValueError(f"need at least 3 board views seen by both cameras, got {len(views)}")
@@ -151,11 +154,11 @@ def calibrate(
     if model == "auto" and len(kept) >= 4:
         selection = select_model(
             obj, [v.left for v in kept], [v.right for v in kept], image_size,
-            alpha=alpha, max_folds=max_folds,
+            alpha=alpha, max_folds=max_folds, progress=progress,
         )  # fmt: skip
         chosen = BY_NAME[selection.chosen]
         if chosen is not first:
-            result = fit(
+            result = selection.fit or fit(
                 chosen, [obj] * len(kept), [v.left for v in kept], [v.right for v in kept],
                 image_size,
             )  # fmt: skip

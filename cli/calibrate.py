@@ -5,8 +5,10 @@ in ``rigsync.calibration``."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from enum import StrEnum
 from pathlib import Path
@@ -94,12 +96,18 @@ def _detect_pairs(
         MofNCompleteColumn(),
         TimeElapsedColumn(),
     )
-    with Progress(*columns, console=err, transient=True, disable=quiet) as progress:
+    plain = not quiet and not err.is_terminal  # a log: a line at each quarter
+    quarters: set[int] = set()
+    with Progress(*columns, console=err, transient=True, disable=quiet or plain) as progress:
         task = progress.add_task("detect", total=len(lefts))
         with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
             for res in pool.map(one, range(len(lefts))):
                 results.append(res)
                 progress.advance(task)
+                quarter = 4 * len(results) // len(lefts)
+                if plain and quarter not in quarters:
+                    quarters.add(quarter)
+                    line(f"detecting board: {len(results)} of {len(lefts)} pairs", err=True)
     views: list[ViewPair] = []
     rejected: list[dict[str, str]] = []
     images = []
@@ -128,6 +136,32 @@ def _detect_pairs(
     if size is None:
         raise fail("no readable images")
     return views, rejected, size, images
+
+
+@contextlib.contextmanager
+def _fit_progress(quiet: bool) -> Iterator[Callable[[str, int, int], None]]:
+    """A progress callback for the model selection's fits: a bar naming the
+    fit under way on a terminal, else a plain line per lens model fitted to
+    every view and at each quarter of the held-out fits (a log shows them)."""
+    columns = (
+        TextColumn("fitting lens models: {task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    plain = not quiet and not err.is_terminal
+    quarters: set[int] = set()
+    with Progress(*columns, console=err, transient=True, disable=quiet or plain) as progress:
+        task = progress.add_task("", total=None)
+
+        def tell(what: str, done: int, total: int) -> None:
+            progress.update(task, description=what, completed=done, total=total)
+            quarter = 4 * done // total
+            if plain and ("all" in what or quarter not in quarters):
+                quarters.add(quarter)
+                line(f"fitting lens models: {done} of {total} fits ({what})", err=True)
+
+        yield tell
 
 
 # -- guided capture from a running rig ---------------------------------------------------------
@@ -382,16 +416,20 @@ def calibrate(
         found, rejected, size, images = _detect_pairs(lefts, rights, spec, as_json)
         rejected = unpaired + rejected
         pairs_found = len(found)
+        if not as_json:
+            line(f"board found in both views of {len(found)} of {len(pairs)} pairs", err=True)
     try:
-        calib, report = run_calibration(
-            found,
-            spec,
-            size,
-            model=model.value,
-            alpha=alpha,
-            pairs_found=pairs_found,
-            rejected=rejected,
-        )
+        with _fit_progress(as_json) as tell:
+            calib, report = run_calibration(
+                found,
+                spec,
+                size,
+                model=model.value,
+                alpha=alpha,
+                pairs_found=pairs_found,
+                rejected=rejected,
+                progress=tell,
+            )
     except ValueError as exc:
         raise fail(str(exc)) from None
     write(calib, output, "rigsync", "--output")

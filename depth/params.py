@@ -219,6 +219,7 @@ class ScanParams(BaseModel):
 # written. Each holds only what differs from MatcherParams' own defaults or
 # what the source documents state; validated here, at import.
 _UAV = MatcherParams(
+    lr_check=False,  # a second match per pair: the rig keeps its rate (see depth.refine)
     algorithm="sgbm",
     mode="sgbm",
     min_disparity=3,
@@ -233,6 +234,7 @@ _UAV = MatcherParams(
     speckle_range=1,
 )
 _ZED = MatcherParams(
+    lr_check=False,  # a second match per pair: the rig keeps its rate (see depth.refine)
     algorithm="bm",
     min_disparity=0,
     num_disparities=64,
@@ -244,6 +246,7 @@ _ZED = MatcherParams(
     disp12_max_diff=1,
 )
 _PANORAMIC = MatcherParams(
+    lr_check=False,  # a second match per pair: the rig keeps its rate (see depth.refine)
     algorithm="sgbm",
     mode="hh",
     min_disparity=-39,

@@ -128,6 +128,15 @@ def test_calibrate_table(board_images: Path, tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     assert "rectified row error" in result.stdout and "pairs found / used" in result.stdout
     assert "model selection" in result.stdout and "chosen " in result.stdout
+    # progress, on stderr (no terminal here: plain lines): the views found, the fits
+    err = result.stderr.splitlines()
+    assert "detecting board: 8 of 8 pairs" in err
+    assert "board found in both views of 8 of 8 pairs" in err
+    fits = [line for line in err if line.startswith("fitting lens models: ")]
+    # 5 models on all 8 views, then 5 x 8 held-out fits: the last line says all 45
+    assert fits[-1].startswith("fitting lens models: 45 of 45 fits (")
+    for model in ("constrained_same_focal", "sample_rational", "plumb_bob", "rational"):
+        assert any(f"({model}, all 8 views)" in line for line in fits)
 
 
 def test_the_calibrate_table_keeps_its_columns_when_piped(
