@@ -91,20 +91,37 @@ def fill_rows(disparity: np.ndarray, gap: int, first_column: int, block_size: in
     most ``gap`` px bounded on both sides take the smaller neighbour; pixels
     left of a row's first disparity take it, for up to ``2 * gap`` px, when
     that disparity says their partner lies left of the right view (its
-    column, ``first_column`` plus its index, minus half a block, is at most it)."""
+    column, ``first_column`` plus its index, minus half a block, is at most it).
+
+    Worked on runs of holes, not pixels: each row gets one valid sentinel
+    column, so no run crosses a row, and only the runs' ends are indexed."""
     if gap <= 0:
         return
     h, w = disparity.shape
-    valid = np.isfinite(disparity)
-    cols = np.broadcast_to(np.arange(w), (h, w))
-    prev = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)
-    nxt = np.minimum.accumulate(np.where(valid, cols, w)[:, ::-1], axis=1)[:, ::-1]
-    rows = np.arange(h)[:, None]
-    left_val = disparity[rows, np.clip(prev, 0, w - 1)]
-    right_val = disparity[rows, np.clip(nxt, 0, w - 1)]
-    hole = ~valid
-    bounded = hole & (prev >= 0) & (nxt < w) & (nxt - prev - 1 <= gap)
-    out_of_view = right_val >= first_column + nxt - block_size // 2
-    edge = hole & (prev < 0) & (nxt < w) & (nxt - cols <= 2 * gap) & out_of_view
-    disparity[bounded] = np.minimum(left_val, right_val)[bounded]
-    disparity[edge] = right_val[edge]
+    stride = w + 1
+    valid = np.ones((h, stride), bool)
+    valid[:, :w] = np.isfinite(disparity)
+    flat = valid.ravel()
+    edges = np.flatnonzero(flat[1:] != flat[:-1]) + 1
+    starts = edges[~flat[edges]]  # a hole after a valid pixel
+    if not flat[0]:
+        starts = np.concatenate(([0], starts))
+    ends = edges[flat[edges]]  # a valid pixel after a hole
+    ends = ends[ends > starts[0]] if starts.size else ends
+    starts = starts[: ends.size]
+    col_s, col_e = starts % stride, ends % stride
+    values = np.concatenate([disparity, np.zeros((h, 1), disparity.dtype)], axis=1).ravel()
+    after = values[ends]  # the run's right neighbour (col_e == w: the sentinel)
+    inner = (col_s > 0) & (col_e < w) & (ends - starts <= gap)
+    before = values[np.maximum(starts - 1, 0)]
+    edge = (col_s == 0) & (col_e < w) & (after >= first_column + col_e - block_size // 2)
+    fill_s = np.concatenate([starts[inner], np.maximum(starts[edge], ends[edge] - 2 * gap)])
+    fill_e = np.concatenate([ends[inner], ends[edge]])
+    fill_v = np.concatenate([np.minimum(before[inner], after[inner]), after[edge]])
+    lengths = fill_e - fill_s
+    if not lengths.size:
+        return
+    idx = np.repeat(fill_s - np.cumsum(np.concatenate(([0], lengths[:-1]))), lengths)
+    idx += np.arange(int(lengths.sum()))
+    values[idx] = np.repeat(fill_v, lengths)
+    disparity[...] = values.reshape(h, stride)[:, :w]
