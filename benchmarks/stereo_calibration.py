@@ -9,6 +9,15 @@ whose board lies nearest the image centre (a poorly covering set made from a
 good one); ``--scale`` resizes the images first. rigsync is run twice: with the
 full plumb_bob model forced (before model selection) and with ``model="auto"``
 (after). Prints one JSON object.
+
+``--holdout`` judges the rectification as an outsider would: every other
+pair (by name) is calibrated, the rest are held out, and each calibration's
+rectification is applied to the held-out pairs' corners as OpenCV's own
+stereo_calib sample finds them (``findChessboardCorners``, then
+``cornerSubPix`` over 11 px each side), not rigsync's. rigsync runs as
+``rigsync calibrate`` does, detection included, against OpenCV's whole
+procedure (its detection, then its ``stereoCalibrate``), both timed in the
+same run.
 """
 
 from __future__ import annotations
@@ -122,6 +131,73 @@ def true_row_error(c: StereoCalibration, t: StereoCalibration) -> dict[str, floa
     return {"median": float(np.median(dy)), "p95": float(np.percentile(dy, 95))}
 
 
+def opencv_corners(image: np.ndarray, board: BoardSpec) -> np.ndarray | None:
+    """The board's corners as OpenCV's stereo_calib sample finds them."""
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    found, corners = cv2.findChessboardCorners(gray, board.size, flags=flags)
+    if not found:
+        return None
+    criteria = (cv2.TERM_CRITERIA_MAX_ITER + cv2.TERM_CRITERIA_EPS, 30, 0.01)
+    return cv2.cornerSubPix(gray, corners, (11, 11), (-1, -1), criteria).reshape(-1, 2)
+
+
+def judge(calib: StereoCalibration, views: list[ViewPair]) -> dict[str, float]:
+    """|dy| of the held-out corners under ``calib``'s rectification."""
+    rect = calib.rectify(0.0)
+    dy = np.abs(np.concatenate([row_diffs(calib, rect, v.left, v.right) for v in views]))
+    return {"median": float(np.median(dy)), "p95": float(np.percentile(dy, 95))}
+
+
+def holdout(images: list, spec: BoardSpec) -> dict:
+    """rigsync and OpenCV's procedure calibrated on every other pair, judged on
+    the others with OpenCV's own corners (see the module docstring)."""
+    train = images[1::2]
+    test = images[0::2]
+    size = (images[0][1].shape[1], images[0][1].shape[0])
+    judged = []
+    for name, left, right in test:
+        a, b = opencv_corners(left, spec), opencv_corners(right, spec)
+        if a is not None and b is not None:
+            judged.append(ViewPair(name, a, b))
+    t0 = time.perf_counter()
+    theirs = []
+    for name, left, right in train:
+        a, b = opencv_corners(left, spec), opencv_corners(right, spec)
+        if a is not None and b is not None:
+            theirs.append(ViewPair(name, a, b))
+    _rms, sample = opencv_sample_calibration(theirs, spec, size)
+    sample.rectify(0.0)
+    opencv_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ours = []
+    for name, left, right in train:
+        dl, dr = detect(left, spec), detect(right, spec)
+        if dl.found and dr.found:
+            ours.append(ViewPair(name, dl.corners, dr.corners))
+    calib, report = calibrate(ours, spec, size, model="auto")
+    rigsync_s = time.perf_counter() - t0
+    mine, sample_rows = judge(calib, judged), judge(sample, judged)
+    return {
+        "pairs_calibrated": len(train),
+        "pairs_judged": len(judged),
+        "rigsync": {
+            "heldout_row_err_px": mine,
+            "model": report.model,
+            "views_used": report.pairs_used,
+            "seconds": round(rigsync_s, 2),
+        },
+        "opencv_stereo_calib_sample": {
+            "heldout_row_err_px": sample_rows,
+            "views_used": len(theirs),
+            "seconds": round(opencv_s, 2),
+        },
+        "ratio_median": mine["median"] / sample_rows["median"],
+        "ratio_p95": mine["p95"] / sample_rows["p95"],
+        "ratio_seconds": rigsync_s / opencv_s,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--left")
@@ -133,6 +209,9 @@ def main() -> None:
     ap.add_argument("--spread", type=float, default=1.0)
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--centre", type=int, default=0, help="keep the N views nearest the centre")
+    ap.add_argument(
+        "--holdout", action="store_true", help="calibrate on every other pair, judge on the rest"
+    )
     args = ap.parse_args()
     truth = None
     if args.left and args.right:
@@ -142,6 +221,9 @@ def main() -> None:
     else:
         images, truth, spec = synthetic(args.views, args.seed, args.spread)
         source = {"synthetic_views": args.views, "seed": args.seed, "spread": args.spread}
+    if args.holdout:
+        print(json.dumps({"source": source, "holdout": holdout(images, spec)}, indent=2))
+        return
     t0 = time.perf_counter()
     views = []
     for name, left, right in images:

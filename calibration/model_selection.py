@@ -34,10 +34,11 @@ from .rectify import row_diffs
 
 CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-9)
 # a leave-one-out fold starts from the whole set's fit, one view away from its
-# minimum: 30 iterations to 1e-6 move its held-out row error by under 0.002 px
-# (a real 13-view set), where the full criteria cost 5-7x as much with one
-# focal length shared (1.1-1.5 s a fold against 0.2 s)
-FOLD_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-6)
+# minimum: 20 iterations to 1e-5 (OpenCV's stereo_calib sample stops at 1e-5)
+# choose the models the full criteria choose on a real 640x512 set, 12 and 13
+# views, at a sixth of their time with one focal length shared (1.1-1.5 s a
+# fold against 0.2 s); 10 iterations already changed a choice
+FOLD_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-5)
 _CONSTRAINED = cv2.CALIB_FIX_ASPECT_RATIO | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3
 
 

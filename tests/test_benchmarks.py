@@ -81,6 +81,21 @@ def test_calibration_benchmark_compares_with_opencv_and_the_truth() -> None:
     assert report["ratio_rms"] > 0
 
 
+def test_calibration_benchmark_judges_held_out_pairs_with_opencvs_corners() -> None:
+    """--holdout: every other pair calibrated, the rest judged; the sim's sharp
+    boards rectify to a fraction of a pixel either way, and the ratios are
+    the figures' own."""
+    report = run("stereo_calibration.py", "--views", "10", "--holdout")["holdout"]
+    assert report["pairs_calibrated"] == 5 and report["pairs_judged"] == 5
+    mine = report["rigsync"]["heldout_row_err_px"]
+    theirs = report["opencv_stereo_calib_sample"]["heldout_row_err_px"]
+    assert 0 < mine["median"] <= mine["p95"] < 0.5
+    assert 0 < theirs["median"] <= theirs["p95"] < 0.5
+    assert report["ratio_median"] == pytest.approx(mine["median"] / theirs["median"])
+    assert report["ratio_p95"] == pytest.approx(mine["p95"] / theirs["p95"])
+    assert positive(report["ratio_seconds"])
+
+
 def test_service_clients_benchmark_reports_each_phase() -> None:
     endpoints = ["/rigs/sim/obstacles/latest", "/rigs/sim/scans/latest"]
     report = run(
