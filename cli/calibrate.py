@@ -157,7 +157,7 @@ def _fit_progress(quiet: bool) -> Iterator[Callable[[str, int, int], None]]:
         def tell(what: str, done: int, total: int) -> None:
             progress.update(task, description=what, completed=done, total=total)
             quarter = 4 * done // total
-            if plain and ("all" in what or quarter not in quarters):
+            if plain and ("held out" not in what or quarter not in quarters):
                 quarters.add(quarter)
                 line(f"fitting lens models: {done} of {total} fits ({what})", err=True)
 

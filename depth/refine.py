@@ -11,8 +11,8 @@ change that:
 * **Left-right check.** The right view's disparity, matched on the mirrored
   pair, must map each left pixel back to itself within ``lr_tolerance`` px
   (floats, so the tolerance is sub-pixel). It removes what occlusions and
-  mismatches leave (error 6.1 % -> 4.8 % on teddy, 4.6 % -> 3.6 % on cones),
-  at the cost of a second match.
+  mismatches leave (bad 2.0 about 6.1 % -> 4.7 % on teddy, 4.6 % -> 3.5 % on
+  cones), at the cost of a second match.
 * **Noise-aware texture gate.** A pixel has no texture when its block's
   grey-level spread is what white sensor noise of the *same place* would
   give: the block's standard deviation is below ``noise_factor`` times the
@@ -22,8 +22,8 @@ change that:
   well above 1; white noise sits at 1 whatever its level. SGBM fills small
   flat patches between textured edges correctly from their borders, so a
   pixel is gated only where most of its neighbourhood (``3 x`` the block) is
-  noise-like, and the gated region is grown by half a block and one pixel to
-  reach its rim: large uniform regions, not the faint patch inside a
+  noise-like, and the gated region is grown by half a block and two pixels
+  to reach its rim: large uniform regions, not the faint patch inside a
   textured object.
 * **Filling.** A row gap of at most ``fill_gap`` px bounded on both sides
   takes the farther (smaller) of the two disparities, as an occlusion does;

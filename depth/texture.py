@@ -14,7 +14,9 @@ The measure is the standard deviation of the grey levels in the matcher's
 block around each pixel (``sqrt(E[x²] - E[x]²)`` with two box filters): it
 is what the block's matching cost can see, it is zero on a uniform block
 and about the sensor noise on a featureless surface (the sim rig's noise is
-1.5 grey levels; its scenes have at least 6 everywhere).
+1.5 grey levels; its scenes have at least 6 everywhere). Which pixels it
+gates is :mod:`depth.refine`'s rule: against the block's own noise, or a
+fixed ``min_contrast``.
 """
 
 from __future__ import annotations
