@@ -13,6 +13,7 @@ import typer
 from rigsync.calibration.formats import atomic_write_bytes, atomic_write_text
 from rigsync.depth.depth import disparity_colour, to_millimetres
 from rigsync.depth.obstacles import hint_for
+from rigsync.depth.params import MatcherParams
 from rigsync.depth.pipeline import Pipeline, nearest
 from rigsync.rig.config import ConfigError, _RigBase, load_config
 from rigsync.rig.pipelines import pipeline_for
@@ -34,6 +35,15 @@ def _npy(path: Path, array: np.ndarray) -> None:
     buf = io.BytesIO()
     np.save(buf, array)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def single_pair(params: MatcherParams) -> MatcherParams:
+    """The matcher for one pair on its own: with the left-right check, which a
+    running rig leaves off for its rate (it costs a second match), unless the
+    config's ``matcher:`` block says otherwise (docs/tuning.md)."""
+    if "lr_check" in params.model_fields_set:
+        return params
+    return params.model_copy(update={"lr_check": True})
 
 
 def check_out_folder(out: Path) -> None:
@@ -126,9 +136,10 @@ def depth(
     images = pair_or_fail(left, right)
     try:
         if chosen is not None:
-            pipe = pipeline_for(calib, chosen, obstacles=True)
+            offline = chosen.model_copy(update={"matcher": single_pair(chosen.matcher)})
+            pipe = pipeline_for(calib, offline, obstacles=True)
         else:
-            pipe = Pipeline.from_files(calib, obstacles=True)
+            pipe = Pipeline.from_files(calib, single_pair(MatcherParams()), obstacles=True)
         res = pipe.process(*images)
     except ValueError as exc:
         raise fail(str(exc)) from None

@@ -93,8 +93,9 @@ class MatcherParams(BaseModel):
     min_contrast: Annotated[float, Field(ge=0.0, le=255.0)] | None = None
     noise_factor: Annotated[float, Field(ge=1.0, le=10.0)] = 1.3
     # the right view's disparity (the mirrored pair matched again) must map each
-    # pixel back within lr_tolerance px; off saves the second match
-    lr_check: bool = True
+    # pixel back within lr_tolerance px: a second match per pair, so a running rig
+    # goes without unless its config says; rigsync depth's single pairs get it
+    lr_check: bool = False
     lr_tolerance: Annotated[float, Field(gt=0.0, le=16.0)] = 0.5
     # row gaps of at most fill_gap px take the farther neighbour; the left edge's
     # out-of-view pixels take the first disparity for 2 * fill_gap px (0 disables)
@@ -219,7 +220,6 @@ class ScanParams(BaseModel):
 # written. Each holds only what differs from MatcherParams' own defaults or
 # what the source documents state; validated here, at import.
 _UAV = MatcherParams(
-    lr_check=False,  # a second match per pair: the rig keeps its rate (see depth.refine)
     algorithm="sgbm",
     mode="sgbm",
     min_disparity=3,
@@ -234,7 +234,6 @@ _UAV = MatcherParams(
     speckle_range=1,
 )
 _ZED = MatcherParams(
-    lr_check=False,  # a second match per pair: the rig keeps its rate (see depth.refine)
     algorithm="bm",
     min_disparity=0,
     num_disparities=64,
@@ -246,7 +245,6 @@ _ZED = MatcherParams(
     disp12_max_diff=1,
 )
 _PANORAMIC = MatcherParams(
-    lr_check=False,  # a second match per pair: the rig keeps its rate (see depth.refine)
     algorithm="sgbm",
     mode="hh",
     min_disparity=-39,

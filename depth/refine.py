@@ -22,8 +22,8 @@ change that:
   well above 1; white noise sits at 1 whatever its level. SGBM fills small
   flat patches between textured edges correctly from their borders, so a
   pixel is gated only where most of its neighbourhood (``3 x`` the block) is
-  noise-like, and the gated region is grown by half a block and two pixels
-  to reach its rim: large uniform regions, not the faint patch inside a
+  noise-like, and the gated region is grown by half a block and three
+  pixels to reach its rim: large uniform regions, not the faint patch inside a
   textured object.
 * **Filling.** A row gap of at most ``fill_gap`` px bounded on both sides
   takes the farther (smaller) of the two disparities, as an occlusion does;
@@ -66,7 +66,7 @@ def untextured(view: np.ndarray, contrast: np.ndarray, window: int, factor: floa
     gated = (share >= NOISE_SHARE).astype(np.uint8)
     # the block's spread and the share both see textured neighbours, which leaves a
     # uniform region's rim (half a block and more) ungated: grow the mask back over it
-    grow = 2 * (window // 2 + 2) + 1
+    grow = 2 * (window // 2 + 3) + 1
     return cv2.dilate(gated, np.ones((grow, grow), np.uint8)).astype(bool)
 
 

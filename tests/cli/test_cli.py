@@ -204,6 +204,30 @@ OUTPUTS = {
 }
 
 
+def test_depth_runs_the_left_right_check_unless_the_config_says(
+    sim_pair: Path, tmp_path: Path
+) -> None:
+    """One pair, no rate to keep: rigsync depth checks every disparity against
+    the right view's, which a running rig leaves off; a config's own
+    ``lr_check`` wins. What the check keeps is what the unchecked run has
+    (the check only removes), and it removes something."""
+    from rigsync.depth.params import MatcherParams
+
+    runs = {}
+    for name, extra in (("default", ""), ("off", ", lr_check: false")):
+        cfg = tmp_path / f"{name}.yaml"
+        cfg.write_text(f"rigs:\n  - {{name: sim, kind: sim, matcher: {{fill_gap: 0{extra}}}}}\n")
+        out = tmp_path / name
+        result = runner.invoke(app, depth_args(sim_pair, out, "--config", str(cfg)))
+        assert result.exit_code == 0, result.output
+        runs[name] = np.load(out / "disparity.npy")
+    checked, unchecked = runs["default"], runs["off"]
+    kept = np.isfinite(checked)
+    assert np.array_equal(checked[kept], unchecked[kept])
+    assert kept.sum() < np.isfinite(unchecked).sum()
+    assert MatcherParams().lr_check is False  # a rig's matcher goes without
+
+
 def test_depth_command_writes_every_output(sim_pair: Path, tmp_path: Path) -> None:
     from rigsync.drivers.sim import SimConfig
 

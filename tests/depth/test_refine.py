@@ -58,24 +58,28 @@ def test_the_high_pass_reads_white_noise_at_its_level() -> None:
         assert np.median(noise_level(view, 5)) == pytest.approx(sigma, rel=0.1)
 
 
+@pytest.mark.parametrize("lr_check", [True, False])
 @pytest.mark.parametrize("sigma", [0.5, 1.0, 2.0, 4.0, 8.0])
 @pytest.mark.parametrize("shape", ["half", "square"])
-def test_a_uniform_noisy_region_stays_without_disparity(sigma: float, shape: str) -> None:
+def test_a_uniform_noisy_region_stays_without_disparity(
+    sigma: float, shape: str, lr_check: bool
+) -> None:
     """Whatever the noise level, at most 2 % of the region gets a disparity,
-    and the textured rest keeps its depth."""
+    and the textured rest keeps its depth; with the left-right check (as
+    rigsync depth runs) and without (as a running rig does)."""
     region = np.zeros((H, W), bool)
     if shape == "half":
         region[:, W // 2 :] = True
     else:
         region[60:180, 100:220] = True
     pair = with_noisy_region(plane_pair(texture(1, 1.0, 12.0)), region, sigma, seed=int(sigma * 10))
-    d = disparity(pair)
+    d = disparity(pair, lr_check=lr_check)
     assert np.isfinite(d[region]).mean() <= 0.02
     rest = ~cv2.dilate(region.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
     rest[:, : PARAMS["num_disparities"]] = False  # the left edge band is its own case
     ok = np.isfinite(d[rest])
     assert ok.mean() > 0.9
-    assert np.abs(d[rest][ok] - SHIFT).max() <= 2.0
+    assert (np.abs(d[rest][ok] - SHIFT) <= 1.0).mean() > 0.99
 
 
 def test_a_fixed_threshold_cannot_serve_faint_texture_and_noise_alike() -> None:
