@@ -143,16 +143,19 @@ def test_browser_asks_for_html_and_gets_the_page_others_keep_the_index(service: 
 def test_page_loads_without_errors_and_draws_scans_and_views(page: Page) -> None:
     page.wait_live()
     page.page.wait_for_function("document.querySelector('#gauge-pairs .value').textContent !== '-'")
-    shot = decode_png(page.page.screenshot())
-    assert page.errors == []
 
     # the horizontal plot: forward up, sqrt range scale; the box straight ahead at
     # 4 m is a return there, and nothing is drawn at 1 m (inside range_min 1.5 m)
-    box, g = geometry(page, "scan-horizontal")
+    def traced() -> tuple[np.ndarray, dict[str, float], dict[str, Any]] | None:
+        shot = decode_png(page.page.screenshot())
+        box, g = geometry(page, "scan-horizontal")
+        # a trace, not a dot: the first scans of a loaded machine can still be arriving
+        return (shot, box, g) if near_colour(crop(shot, box), TRACE).sum() > 300 else None
+
+    shot, box, g = wait_until(traced, 30, "the horizontal scan drawn as a trace")
+    assert page.errors == []
     assert g["scale"] == "sqrt" and g["forward"] == "up"
     cx, cy, radius, rmax = (float(g[k]) for k in ("cx", "cy", "radius", "rangeMax"))
-    inside = crop(shot, box)
-    assert near_colour(inside, TRACE).sum() > 300  # a trace, not a dot
     assert trace_at(shot, box, cx, cy - radius * math.sqrt(BOX_M / rmax)) > 0
     assert trace_at(shot, box, cx, cy - radius * math.sqrt(1.0 / rmax)) == 0
     # the box spans 12.7 deg to the left (positive bearings) and 7.1 to the right:
