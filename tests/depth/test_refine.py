@@ -107,7 +107,7 @@ def test_min_contrast_overrides_the_noise_gate_as_a_fixed_threshold() -> None:
     threshold = float(np.percentile(c, 40))
     d = disparity(pair, min_contrast=threshold, lr_check=False, fill_gap=0)
     assert not np.isfinite(d[c < threshold]).any()
-    assert np.isfinite(d[(c >= threshold)][:, None]).mean() > 0.5
+    assert np.isfinite(d[c >= threshold]).mean() > 0.5
     # and 0 turns every gate off: a uniform noisy view is matched
     noise = with_noisy_region(pair, np.ones((H, W), bool), 1.0, seed=6)
     assert np.isfinite(disparity(noise, min_contrast=0.0, lr_check=False)).mean() > 0.1
