@@ -380,8 +380,9 @@ def nonoccluded_mask(d_left: np.ndarray, d_right: np.ndarray, tol_px: float = 1.
 
 
 def parse_param(text: str) -> tuple[str, list[Any]]:
-    """``--param name=v1,v2,...`` as (name, values): whole numbers, numbers or
-    words, the name checked against the ``matcher:`` keys."""
+    """``--param name=v1,v2,...`` as (name, values): whole numbers, numbers,
+    true/false, null (or none) or words, the name checked against the
+    ``matcher:`` keys."""
     name, sep, values = text.partition("=")
     name = name.strip()
     if not sep or not name or not values.strip():
@@ -401,7 +402,9 @@ def parse_param(text: str) -> tuple[str, list[Any]]:
             except ValueError:
                 continue
         else:
-            out.append({"true": True, "false": False}.get(v.lower(), v))
+            # YAML's words: null leaves a key to its default rule (min_contrast: the noise gate)
+            words = {"true": True, "false": False, "null": None, "none": None}
+            out.append(words.get(v.lower(), v))
     return name, out
 
 

@@ -187,6 +187,9 @@ def test_parse_param() -> None:
     assert parse_param("block_size=5,13,21") == ("block_size", [5, 13, 21])
     assert parse_param("algorithm=bm,sgbm") == ("algorithm", ["bm", "sgbm"])
     assert parse_param("min_contrast=0,2.5") == ("min_contrast", [0, 2.5])
+    # null: the key's default rule (here the noise-aware gate), against fixed thresholds
+    assert parse_param("min_contrast=null,None,2") == ("min_contrast", [None, None, 2])
+    assert matcher_for({}, {"min_contrast": None}).min_contrast is None
     assert parse_param("adaptive=true,false") == ("adaptive", [True, False])
     with pytest.raises(ValueError, match="'blocksize' is no matcher key"):
         parse_param("blocksize=5")
