@@ -26,6 +26,7 @@ import argparse
 import glob
 import json
 import time
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -131,6 +132,24 @@ def true_row_error(c: StereoCalibration, t: StereoCalibration) -> dict[str, floa
     return {"median": float(np.median(dy)), "p95": float(np.percentile(dy, 95))}
 
 
+def rigsync_corners(image: np.ndarray, board: BoardSpec) -> np.ndarray | None:
+    """The board's corners as ``rigsync calibrate`` finds them."""
+    found = detect(image, board)
+    return found.corners if found.found else None
+
+
+def view_pairs(
+    images: list, board: BoardSpec, corners: Callable[[np.ndarray, BoardSpec], np.ndarray | None]
+) -> list[ViewPair]:
+    """The pairs whose board ``corners`` finds in both views."""
+    views = []
+    for name, left, right in images:
+        a, b = corners(left, board), corners(right, board)
+        if a is not None and b is not None:
+            views.append(ViewPair(name, a, b))
+    return views
+
+
 def opencv_corners(image: np.ndarray, board: BoardSpec) -> np.ndarray | None:
     """The board's corners as OpenCV's stereo_calib sample finds them."""
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
@@ -155,26 +174,14 @@ def holdout(images: list, spec: BoardSpec) -> dict:
     train = images[1::2]
     test = images[0::2]
     size = (images[0][1].shape[1], images[0][1].shape[0])
-    judged = []
-    for name, left, right in test:
-        a, b = opencv_corners(left, spec), opencv_corners(right, spec)
-        if a is not None and b is not None:
-            judged.append(ViewPair(name, a, b))
+    judged = view_pairs(test, spec, opencv_corners)
     t0 = time.perf_counter()
-    theirs = []
-    for name, left, right in train:
-        a, b = opencv_corners(left, spec), opencv_corners(right, spec)
-        if a is not None and b is not None:
-            theirs.append(ViewPair(name, a, b))
+    theirs = view_pairs(train, spec, opencv_corners)
     _rms, sample = opencv_sample_calibration(theirs, spec, size)
     sample.rectify(0.0)
     opencv_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    ours = []
-    for name, left, right in train:
-        dl, dr = detect(left, spec), detect(right, spec)
-        if dl.found and dr.found:
-            ours.append(ViewPair(name, dl.corners, dr.corners))
+    ours = view_pairs(train, spec, rigsync_corners)
     calib, report = calibrate(ours, spec, size, model="auto")
     rigsync_s = time.perf_counter() - t0
     mine, sample_rows = judge(calib, judged), judge(sample, judged)
@@ -225,11 +232,7 @@ def main() -> None:
         print(json.dumps({"source": source, "holdout": holdout(images, spec)}, indent=2))
         return
     t0 = time.perf_counter()
-    views = []
-    for name, left, right in images:
-        dl, dr = detect(left, spec), detect(right, spec)
-        if dl.found and dr.found:
-            views.append(ViewPair(name, dl.corners, dr.corners))
+    views = view_pairs(images, spec, rigsync_corners)
     detect_s = time.perf_counter() - t0
     size = (images[0][1].shape[1], images[0][1].shape[0])
     if args.centre:

@@ -193,7 +193,7 @@ class Selection:
     folds: int
     seconds: float
     # the chosen model fitted to every view (what the caller would fit next)
-    fit: Fit | None = field(default=None, repr=False, compare=False)
+    fit: Fit = field(repr=False, compare=False)
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -302,14 +302,8 @@ def select_model(
         scores.append(score)
     chosen, why = _choose(scores)
     picked = by_name[chosen]
-    return Selection(
-        chosen,
-        why,
-        scores,
-        len(folds),
-        time.perf_counter() - t0,
-        picked if isinstance(picked, Fit) else None,
-    )
+    assert isinstance(picked, Fit)  # _choose takes only candidates that fitted
+    return Selection(chosen, why, scores, len(folds), time.perf_counter() - t0, picked)
 
 
 def _choose(scores: list[CandidateScore]) -> tuple[str, str]:

@@ -158,10 +158,7 @@ def calibrate(
         )  # fmt: skip
         chosen = BY_NAME[selection.chosen]
         if chosen is not first:
-            result = selection.fit or fit(
-                chosen, [obj] * len(kept), [v.left for v in kept], [v.right for v in kept],
-                image_size,
-            )  # fmt: skip
+            result = selection.fit
     errors = result.per_view.max(axis=1)
     fitted = result.calib
     calib = replace(

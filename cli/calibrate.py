@@ -96,18 +96,15 @@ def _detect_pairs(
         MofNCompleteColumn(),
         TimeElapsedColumn(),
     )
-    plain = not quiet and not err.is_terminal  # a log: a line at each quarter
-    quarters: set[int] = set()
-    with Progress(*columns, console=err, transient=True, disable=quiet or plain) as progress:
+    log = _LogLines(quiet)
+    with Progress(*columns, console=err, transient=True, disable=quiet or log.on) as progress:
         task = progress.add_task("detect", total=len(lefts))
         with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
             for res in pool.map(one, range(len(lefts))):
                 results.append(res)
                 progress.advance(task)
-                quarter = 4 * len(results) // len(lefts)
-                if plain and quarter not in quarters:
-                    quarters.add(quarter)
-                    line(f"detecting board: {len(results)} of {len(lefts)} pairs", err=True)
+                done = len(results)
+                log(done, len(lefts), f"detecting board: {done} of {len(lefts)} pairs")
     views: list[ViewPair] = []
     rejected: list[dict[str, str]] = []
     images = []
@@ -138,6 +135,22 @@ def _detect_pairs(
     return views, rejected, size, images
 
 
+class _LogLines:
+    """Progress as plain stderr lines where stderr is no terminal (a log, a
+    pipe), in place of a bar: a line at each new quarter of the work, or
+    whenever ``always``."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.on = not quiet and not err.is_terminal
+        self._quarters: set[int] = set()
+
+    def __call__(self, done: int, total: int, text: str, always: bool = False) -> None:
+        quarter = 4 * done // total
+        if self.on and (always or quarter not in self._quarters):
+            self._quarters.add(quarter)
+            line(text, err=True)
+
+
 @contextlib.contextmanager
 def _fit_progress(quiet: bool) -> Iterator[Callable[[str, int, int], None]]:
     """A progress callback for the model selection's fits: a bar naming the
@@ -149,17 +162,14 @@ def _fit_progress(quiet: bool) -> Iterator[Callable[[str, int, int], None]]:
         MofNCompleteColumn(),
         TimeElapsedColumn(),
     )
-    plain = not quiet and not err.is_terminal
-    quarters: set[int] = set()
-    with Progress(*columns, console=err, transient=True, disable=quiet or plain) as progress:
+    log = _LogLines(quiet)
+    with Progress(*columns, console=err, transient=True, disable=quiet or log.on) as progress:
         task = progress.add_task("", total=None)
 
         def tell(what: str, done: int, total: int) -> None:
             progress.update(task, description=what, completed=done, total=total)
-            quarter = 4 * done // total
-            if plain and ("held out" not in what or quarter not in quarters):
-                quarters.add(quarter)
-                line(f"fitting lens models: {done} of {total} fits ({what})", err=True)
+            text = f"fitting lens models: {done} of {total} fits ({what})"
+            log(done, total, text, always="held out" not in what)
 
         yield tell
 

@@ -206,10 +206,13 @@ class Matcher:
             self.num_disparities = n
 
     @property
-    def pad(self) -> int:
-        if self.params.left_edge != "pad":
-            return 0
+    def reach(self) -> int:
+        """How far left of a pixel its partner may lie: the band a view is padded by."""
         return max(0, self.params.min_disparity + self.num_disparities)
+
+    @property
+    def pad(self) -> int:
+        return self.reach if self.params.left_edge == "pad" else 0
 
     def contrast(self, band: np.ndarray) -> np.ndarray:
         """The local contrast :meth:`compute_band` masks with, of a band's columns."""
@@ -264,7 +267,7 @@ class Matcher:
         mirrored pair matched, padded on the mirrored left (the right edge)
         whatever ``left_edge`` says, so the right view's edge has a disparity
         to check the left view's against."""
-        pad = max(0, self.params.min_disparity + self.num_disparities)
+        pad = self.reach
         ml, mr = right[:, ::-1], left[:, ::-1]
         if pad:
             ml = cv2.copyMakeBorder(ml, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
