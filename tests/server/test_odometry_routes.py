@@ -359,10 +359,12 @@ def test_ome3_waits_for_the_rotation_and_uses_it(client: TestClient) -> None:
         wait_until(lambda: status(client, "imu")["waiting_rotation"] > 0, LIVE_S, "a pair")
         assert "rotation" in status(client, "imu")["waiting_for"]
         assert client.get("/rigs/imu/odometry/latest").status_code == 503
-    # a matrix and a quaternion of the same turn are taken alike
+    # a matrix and a quaternion of the same turn are taken alike; a roll about the
+    # optical axis, which no translation can stand in for (a small pan over a
+    # scene at one depth looks like a sideways step, and could still be tracked)
     turn = math.radians(10.0)
-    q = [0.0, math.sin(turn / 2), 0.0, math.cos(turn / 2)]
-    R = [[math.cos(turn), 0, math.sin(turn)], [0, 1, 0], [-math.sin(turn), 0, math.cos(turn)]]
+    q = [0.0, 0.0, math.sin(turn / 2), math.cos(turn / 2)]
+    R = [[math.cos(turn), -math.sin(turn), 0], [math.sin(turn), math.cos(turn), 0], [0, 0, 1]]
     taken = client.put("/rigs/imu/odometry/rotation", json={"matrix": R}).json()
     assert np.allclose(taken["quaternion"], q, atol=1e-9) and taken["used"] is True
     # the true rotation of a rig at rest: tracked, at zero
