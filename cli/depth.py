@@ -15,7 +15,7 @@ from rigsync.depth.depth import disparity_colour, to_millimetres
 from rigsync.depth.obstacles import hint_for
 from rigsync.depth.params import MatcherParams
 from rigsync.depth.pipeline import Pipeline, nearest
-from rigsync.rig.config import ConfigError, _RigBase, load_config
+from rigsync.rig.config import ConfigError, _RigBase, given_matcher_keys, load_config
 from rigsync.rig.pipelines import pipeline_for
 
 from .console import fail, fail_lines, line, print_json
@@ -37,13 +37,19 @@ def _npy(path: Path, array: np.ndarray) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def single_pair(params: MatcherParams) -> MatcherParams:
-    """The matcher for one pair on its own: with the left-right check, which a
-    running rig leaves off for its rate (it costs a second match), unless the
-    config's ``matcher:`` block says otherwise (docs/tuning.md)."""
-    if "lr_check" in params.model_fields_set:
-        return params
-    return params.model_copy(update={"lr_check": True})
+def single_pair(params: MatcherParams, given: set[str]) -> MatcherParams:
+    """The matcher for one pair on its own, unless the config's ``matcher:``
+    block (whose keys are ``given``) says otherwise (docs/tuning.md): with the
+    left-right check, which a running rig leaves off for its rate (it costs a
+    second match), and SGBM in its ``3way`` mode, which the check and the gate
+    leave denser and closer to the truth (Middlebury teddy 87.5 % -> 88.4 %
+    density, bad 2.0 5.5 % -> 4.9 %; the sim's RMSE 0.76 -> 0.70 px)."""
+    update: dict[str, Any] = {}
+    if "lr_check" not in given:
+        update["lr_check"] = True
+    if params.algorithm == "sgbm" and "mode" not in given:
+        update["mode"] = "3way"
+    return params.model_copy(update=update) if update else params
 
 
 def check_out_folder(out: Path) -> None:
@@ -136,10 +142,12 @@ def depth(
     images = pair_or_fail(left, right)
     try:
         if chosen is not None:
-            offline = chosen.model_copy(update={"matcher": single_pair(chosen.matcher)})
+            assert config is not None
+            given = given_matcher_keys(config, chosen.name)
+            offline = chosen.model_copy(update={"matcher": single_pair(chosen.matcher, given)})
             pipe = pipeline_for(calib, offline, obstacles=True)
         else:
-            pipe = Pipeline.from_files(calib, single_pair(MatcherParams()), obstacles=True)
+            pipe = Pipeline.from_files(calib, single_pair(MatcherParams(), set()), obstacles=True)
         res = pipe.process(*images)
     except ValueError as exc:
         raise fail(str(exc)) from None

@@ -96,7 +96,7 @@ class MatcherParams(BaseModel):
     # pixel back within lr_tolerance px: a second match per pair, so a running rig
     # goes without unless its config says; rigsync depth's single pairs get it
     lr_check: bool = False
-    lr_tolerance: Annotated[float, Field(gt=0.0, le=16.0)] = 0.5
+    lr_tolerance: Annotated[float, Field(gt=0.0, le=16.0)] = 1.0
     # row gaps of at most fill_gap px take the farther neighbour; the left edge's
     # out-of-view pixels take the first disparity for 2 * fill_gap px (0 disables)
     fill_gap: Annotated[int, Field(ge=0, le=256)] = 8

@@ -21,8 +21,8 @@ change that:
   faint, carries low frequencies the high-pass does not see, so its ratio is
   well above 1; white noise sits at 1 whatever its level. SGBM fills small
   flat patches between textured edges correctly from their borders, so a
-  pixel is gated only where most of its neighbourhood (``3 x`` the block) is
-  noise-like, and the gated region is grown by half a block and three
+  pixel is gated only where most of its neighbourhood (``5 x`` the block) is
+  noise-like, and the gated region is grown by half a block and five
   pixels to reach its rim: large uniform regions, not the faint patch inside a
   textured object.
 * **Filling.** A row gap of at most ``fill_gap`` px bounded on both sides
@@ -43,8 +43,14 @@ _HIGH_PASS = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32) / 6.0
 # below this spread (grey levels) a block is flat whatever the high-pass says
 # (a noise-free uniform block has both at 0)
 FLAT_FLOOR = 0.5
-# a pixel is gated when at least this share of its neighbourhood is noise-like
+# a pixel is gated when at least this share of its neighbourhood, NOISE_REACH
+# blocks wide, is noise-like: a wide neighbourhood leaves the faint patches
+# inside textured objects to SGBM (teddy +0.6 % density at 3 blocks -> 5)
 NOISE_SHARE = 0.6
+NOISE_REACH = 5
+# the gated mask grows by half a block and this many pixels over the rim the
+# share leaves (about a tenth of the neighbourhood, plus the block's own reach)
+RIM_PX = 5
 
 
 def noise_level(view: np.ndarray, window: int) -> np.ndarray:
@@ -58,15 +64,16 @@ def noise_level(view: np.ndarray, window: int) -> np.ndarray:
 def untextured(view: np.ndarray, contrast: np.ndarray, window: int, factor: float) -> np.ndarray:
     """Where ``view`` (whose per-pixel block spread is ``contrast``,
     :func:`texture.local_contrast`) has no texture beyond its noise: a mask
-    of the pixels whose neighbourhood of ``3 * window`` is mostly noise-like."""
+    of the pixels whose neighbourhood of ``NOISE_REACH * window`` is mostly
+    noise-like."""
     noise = noise_level(view, window)
     noise_like = (contrast < cv2.max(noise * np.float32(factor), FLAT_FLOOR)).astype(np.float32)
-    reach = 3 * window
+    reach = NOISE_REACH * window
     share = cv2.boxFilter(noise_like, -1, (reach, reach))
     gated = (share >= NOISE_SHARE).astype(np.uint8)
     # the block's spread and the share both see textured neighbours, which leaves a
     # uniform region's rim (half a block and more) ungated: grow the mask back over it
-    grow = 2 * (window // 2 + 3) + 1
+    grow = 2 * (window // 2 + RIM_PX) + 1
     return cv2.dilate(gated, np.ones((grow, grow), np.uint8)).astype(bool)
 
 

@@ -752,6 +752,19 @@ def _parse(name: str, text: str) -> tuple[yaml.Node | None, Any]:
         raise refuse(None, "invalid YAML: nested too deeply; expected a rig config") from None
 
 
+def given_matcher_keys(path: Path | str, rig: str) -> set[str]:
+    """The keys ``rig``'s own ``matcher:`` block in the file at ``path`` gives,
+    without its kind's preset (which a validated config has merged in): what a
+    user chose, for the commands whose defaults differ from a running rig's.
+    The file is one :func:`load_config` has accepted."""
+    _, data = _parse(str(path), _read_text(Path(path)))
+    for entry in data.get("rigs") or []:
+        if isinstance(entry, dict) and entry.get("name") == rig:
+            block = entry.get("matcher")
+            return set(block) if isinstance(block, dict) else set()
+    return set()
+
+
 def load_config(path: Path | str) -> ConfigFile:
     """Read and validate a config file; :class:`ConfigError` lists every problem."""
     path = Path(path)

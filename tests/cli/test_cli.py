@@ -228,6 +228,23 @@ def test_depth_runs_the_left_right_check_unless_the_config_says(
     assert MatcherParams().lr_check is False  # a rig's matcher goes without
 
 
+def test_depth_matches_in_3way_unless_the_config_names_a_mode(
+    sim_pair: Path, tmp_path: Path
+) -> None:
+    """rigsync depth takes SGBM's 3way mode for one pair (docs/tuning.md), though
+    the sim kind's preset says ``sgbm``; a mode the config's block names wins."""
+    runs = {}
+    for name, extra in (("default", ""), ("3way", ", mode: 3way"), ("sgbm", ", mode: sgbm")):
+        cfg = tmp_path / f"{name}.yaml"
+        cfg.write_text(f"rigs:\n  - {{name: sim, kind: sim, matcher: {{fill_gap: 8{extra}}}}}\n")
+        out = tmp_path / name
+        result = runner.invoke(app, depth_args(sim_pair, out, "--config", str(cfg)))
+        assert result.exit_code == 0, result.output
+        runs[name] = np.load(out / "disparity.npy")
+    assert np.array_equal(runs["default"], runs["3way"], equal_nan=True)
+    assert not np.array_equal(runs["default"], runs["sgbm"], equal_nan=True)
+
+
 def test_depth_command_writes_every_output(sim_pair: Path, tmp_path: Path) -> None:
     from rigsync.drivers.sim import SimConfig
 

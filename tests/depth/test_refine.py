@@ -58,22 +58,22 @@ def test_the_high_pass_reads_white_noise_at_its_level() -> None:
         assert np.median(noise_level(view, 5)) == pytest.approx(sigma, rel=0.1)
 
 
-@pytest.mark.parametrize("lr_check", [True, False])
+@pytest.mark.parametrize(("lr_check", "mode"), [(True, "3way"), (True, "sgbm"), (False, "sgbm")])
 @pytest.mark.parametrize("sigma", [0.5, 1.0, 2.0, 4.0, 8.0])
 @pytest.mark.parametrize("shape", ["half", "square"])
 def test_a_uniform_noisy_region_stays_without_disparity(
-    sigma: float, shape: str, lr_check: bool
+    sigma: float, shape: str, lr_check: bool, mode: str
 ) -> None:
     """Whatever the noise level, at most 2 % of the region gets a disparity,
-    and the textured rest keeps its depth; with the left-right check (as
-    rigsync depth runs) and without (as a running rig does)."""
+    and the textured rest keeps its depth: as rigsync depth matches (3way,
+    with the left-right check), and as a running sim rig does (sgbm, without)."""
     region = np.zeros((H, W), bool)
     if shape == "half":
         region[:, W // 2 :] = True
     else:
         region[60:180, 100:220] = True
     pair = with_noisy_region(plane_pair(texture(1, 1.0, 12.0)), region, sigma, seed=int(sigma * 10))
-    d = disparity(pair, lr_check=lr_check)
+    d = disparity(pair, lr_check=lr_check, mode=mode)
     assert np.isfinite(d[region]).mean() <= 0.02
     rest = ~cv2.dilate(region.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
     rest[:, : PARAMS["num_disparities"]] = False  # the left edge band is its own case
@@ -126,6 +126,19 @@ def test_a_faint_patch_inside_texture_is_not_gated() -> None:
     mask = untextured(view, local_contrast(view, 5), 5, 1.3)
     assert mask[region].mean() > 0.99  # the rim included
     assert mask[~region].mean() < 0.03
+
+
+def test_a_flat_patch_four_blocks_wide_keeps_its_disparity() -> None:
+    """A flat 20x20 patch of a textured plane (a label, a painted panel) is
+    matched right from its borders; the gate's neighbourhood, five blocks
+    wide, leaves it to SGBM (three blocks would have gated its middle)."""
+    tex = texture(3, 1.0, 10.0)
+    tex[110:130, 150:170] = 128.0  # on the surface: both views see it, shifted
+    pair = plane_pair(tex)
+    mask = untextured(pair[0], local_contrast(pair[0], 5), 5, 1.3)
+    assert not mask[110:130, 150:170].any()
+    d = disparity(pair, lr_check=True)[110:130, 150:170]
+    assert (np.abs(d - SHIFT) <= 1).mean() > 0.95
 
 
 def test_the_left_right_check_keeps_only_pixels_that_map_back() -> None:
