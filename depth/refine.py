@@ -57,8 +57,11 @@ def noise_level(view: np.ndarray, window: int) -> np.ndarray:
     """Per pixel, the RMS (grey levels) of the noise-only high-pass over the
     ``window`` x ``window`` block: the local noise a block's spread is
     compared with."""
-    h = cv2.filter2D(grey(view).astype(np.float32), -1, _HIGH_PASS, borderType=cv2.BORDER_REFLECT)
-    return cv2.sqrt(cv2.boxFilter(cv2.multiply(h, h), -1, (window, window)))
+    h = grey(view).astype(np.float32)
+    cv2.filter2D(h, -1, _HIGH_PASS, dst=h, borderType=cv2.BORDER_REFLECT)
+    cv2.multiply(h, h, dst=h)  # in place, as texture.local_contrast says why
+    cv2.boxFilter(h, -1, (window, window), dst=h)
+    return cv2.sqrt(h, dst=h)
 
 
 def untextured(view: np.ndarray, contrast: np.ndarray, window: int, factor: float) -> np.ndarray:
@@ -66,11 +69,14 @@ def untextured(view: np.ndarray, contrast: np.ndarray, window: int, factor: floa
     :func:`texture.local_contrast`) has no texture beyond its noise: a mask
     of the pixels whose neighbourhood of ``NOISE_REACH * window`` is mostly
     noise-like."""
-    noise = noise_level(view, window)
-    noise_like = (contrast < cv2.max(noise * np.float32(factor), FLAT_FLOOR)).astype(np.float32)
+    limit = noise_level(view, window)
+    limit *= np.float32(factor)
+    np.maximum(limit, np.float32(FLAT_FLOOR), out=limit)
+    noise_like = cv2.compare(contrast, limit, cv2.CMP_LT)  # 255 where noise-like
     reach = NOISE_REACH * window
-    share = cv2.boxFilter(noise_like, -1, (reach, reach))
-    gated = (share >= NOISE_SHARE).astype(np.uint8)
+    # the count of noise-like pixels (times 255: exact in float32 up to 2^24 / 255)
+    count = cv2.boxFilter(noise_like, cv2.CV_32F, (reach, reach), normalize=False)
+    gated = cv2.compare(count, float(255 * NOISE_SHARE * reach * reach), cv2.CMP_GE)
     # the block's spread and the share both see textured neighbours, which leaves a
     # uniform region's rim (half a block and more) ungated: grow the mask back over it
     grow = 2 * (window // 2 + RIM_PX) + 1
