@@ -12,9 +12,10 @@ configurations, and the threaded rig's sustained throughput.
    contrast of both views costs).
 2. ``rig``: the simulated UAV rig through the real runtime (capture, pairing
    and processing threads) for ``--rig-seconds`` in each ``--rig-modes``
-   WORKERSxSTRIPS: pairs matched at once, and strips per pair (2x1 is the
-   rig's default on two cores): pairs per second, pipeline drops and
-   trigger -> scans latency.
+   WORKERSxSTRIPS: pairs matched at once, and strips per pair (2xauto is
+   the rig's default: each pair takes the cores free when it is matched,
+   ``depth.cores``): pairs per second, pipeline drops and trigger -> scans
+   latency.
 3. ``adaptive_range``: the approaching box through a fixed and an adaptive
    disparity range, frame by frame: the match stage's speed-up.
 4. ``clustering``: the depth-adaptive DBSCAN on a full 752x240 frame's cloud
@@ -265,11 +266,26 @@ def clustering(runs: int) -> dict[str, object]:
     return {"points": len(pts), "clusters": clusters, "best_ms": round(min(times), 1)}
 
 
-def rig_run(seconds: float, workers: int, strips: int) -> dict[str, object]:
+def rig_run(seconds: float, workers: int, strips: int | str) -> dict[str, object]:
     config = rig_model("sim")(
         name="benchrig", kind="sim", matcher={**UAV_MATCHER, "strips": strips}
     )
     rig = ManagedRig(config, time.time_ns() - time.monotonic_ns(), workers=workers)
+    budget: dict[str, list[float]] = {"frames": [], "waiting": [], "processing": [], "total": []}
+
+    def account(rig: ManagedRig, pair, result) -> None:
+        """Where a published pair's time went, from its trigger pulse: until
+        both frames were complete (exposure, read-out, transfer), processing
+        (rectify, match, depth, scans) and the rest (pairing, the worker
+        queue, waiting to publish in trigger order, publishing)."""
+        total = (rig.clock.monotonic_ns() - pair.stamp_ns) / 1e6
+        frames = (max(pair.left.host_ts_ns, pair.right.host_ts_ns) - pair.stamp_ns) / 1e6
+        processing = result.timings_ms["total"]
+        spent = (frames, total - frames - processing, processing, total)
+        for k, v in zip(budget, spent, strict=True):
+            budget[k].append(v)
+
+    rig.on_publish.append(account)
     rig.start()
     assert rig.runtime is not None
     time.sleep(3.0)  # past start-up
@@ -287,6 +303,8 @@ def rig_run(seconds: float, workers: int, strips: int) -> dict[str, object]:
 
     before = counts()
     rig._latency_ms.clear()
+    for v in budget.values():
+        v.clear()
     t0 = time.monotonic()
     time.sleep(seconds)
     elapsed = time.monotonic() - t0
@@ -310,6 +328,10 @@ def rig_run(seconds: float, workers: int, strips: int) -> dict[str, object]:
             k: (round(v, 1) if v is not None else None) for k, v in rig.latency_summary().items()
         },
         "stage_ms": {k: round(v, 2) for k, v in rig.stage_summary().items()},
+        "budget_ms": {
+            k: {q: round(float(np.percentile(v, q)), 1) for q in (50, 99)} if v else None
+            for k, v in budget.items()
+        },
         "dropped_left": rt.pairer.stats.dropped_left,
         "dropped_right": rt.pairer.stats.dropped_right,
     }
@@ -325,8 +347,9 @@ def main() -> None:
     ap.add_argument(
         "--rig-modes",
         nargs="+",
-        default=["2x1", "1x2", "1x1"],
-        help="rig runs as WORKERSxSTRIPS: pairs matched at once x strips per pair",
+        default=["2xauto", "2x1", "1x2", "1x1"],
+        help="rig runs as WORKERSxSTRIPS: pairs matched at once x strips per pair "
+        "(auto: the cores free when a pair is matched, the rig's default)",
     )
     ap.add_argument("--no-configs", action="store_true", help="the rig runs only")
     args = ap.parse_args()
@@ -380,8 +403,10 @@ def main() -> None:
     if not args.no_configs:
         report["clustering"] = clustering(max(3, n // 20))
     if args.rig_seconds > 0:
-        modes = [tuple(int(v) for v in m.split("x")) for m in args.rig_modes]
-        report["rig"] = [rig_run(args.rig_seconds, w, s) for w, s in modes]
+        modes = [m.split("x") for m in args.rig_modes]
+        report["rig"] = [
+            rig_run(args.rig_seconds, int(w), s if s == "auto" else int(s)) for w, s in modes
+        ]
     print(json.dumps(report, indent=2))
 
 

@@ -22,6 +22,7 @@ from types import TracebackType
 import cv2
 import numpy as np
 
+from .cores import CoreShare
 from .params import MatcherParams, single_threaded
 from .prefilter import apply_prefilter
 from .refine import fill_rows, left_right_check, untextured
@@ -127,7 +128,8 @@ class Matcher:
     padding is discarded.
 
     Strips: OpenCV matches SGBM modes sgbm and hh in one thread, so the rows
-    are split into ``strips`` strips (``auto``: one per core) matched at once,
+    are split into ``strips`` strips (``auto``: one per core, or per free
+    core of a :class:`depth.cores.CoreShare`) matched at once,
     each by its own OpenCV matcher (OpenCV releases the GIL); speckles are
     filtered once over the merged result, as OpenCV would. The strips run on
     a pool of ``strips - 1`` threads named ``thread_name_prefix``, made at
@@ -143,18 +145,33 @@ class Matcher:
     """
 
     def __init__(
-        self, params: MatcherParams, roi: Roi | None = None, *, cores: int | None = None
+        self,
+        params: MatcherParams,
+        roi: Roi | None = None,
+        *,
+        cores: int | None = None,
+        share: CoreShare | None = None,
     ) -> None:
-        """``cores``: how many cores ``strips: auto`` may use (default: all; a
-        rig matching several pairs at once gives each worker its share)."""
+        """``cores``: how many cores ``strips: auto`` may use (default: all, or
+        the share's total). With ``share`` (:mod:`depth.cores`), ``auto``
+        strips are the cores free when each match starts, up to that many:
+        a pair matched alone gets every core, pairs matched at once split
+        them. An explicit strip count is kept as it is."""
         self.params = params
         self.roi = roi
         self.num_disparities = params.num_disparities
+        self._share: CoreShare | None = None
         if params.strips == "auto":
-            cores = cores if cores is not None else (os.cpu_count() or 1)
-            self.strips = max(1, cores) if single_threaded(params.algorithm, params.mode) else 1
+            if cores is None:
+                cores = share.total if share is not None else (os.cpu_count() or 1)
+            if single_threaded(params.algorithm, params.mode):
+                self.strips = max(1, cores)
+                self._share = share
+            else:
+                self.strips = 1
         else:
             self.strips = params.strips
+        self.last_strips = 0  # the strips of the latest match (0: none yet)
         self._matcher = create_matcher(params)
         self._strip_matchers: list[cv2.StereoMatcher] = []
         self._pool: ThreadPoolExecutor | None = None
@@ -290,7 +307,14 @@ class Matcher:
 
     def _compute_fixed(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """OpenCV's 16x fixed-point disparity of two views, strip by strip."""
-        plan = plan_strips(left.shape[0], self.strips, self.params)
+        if self._share is None or self.strips == 1:
+            return self._compute_strips(left, right, self.strips)
+        with self._share.cores(self.strips) as n:
+            return self._compute_strips(left, right, n)
+
+    def _compute_strips(self, left: np.ndarray, right: np.ndarray, strips: int) -> np.ndarray:
+        plan = plan_strips(left.shape[0], strips, self.params)
+        self.last_strips = len(plan)
         if len(plan) == 1:
             return self._matcher.compute(left, right)
         while len(self._strip_matchers) < len(plan):

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 from rigsync.calibration.range_curve import RangeCurve
 
+from .cores import CoreShare
 from .depth import clamp_range
 from .matcher import Matcher
 from .params import MatcherParams, ScanParams, matcher_preset
@@ -102,6 +103,7 @@ class PanoramicPipeline:
         vfov_deg: float = 60.0,
         frame_prefix: str = "panoramic",
         cores: int | None = None,
+        share: CoreShare | None = None,
         layout: str = "stacked",
     ) -> None:
         if layout not in LAYOUTS:
@@ -112,7 +114,7 @@ class PanoramicPipeline:
         self.range_curve = range_curve
         self.matcher_params = matcher or MatcherParams(**matcher_preset("panoramic"))
         self.scan = scan or ScanParams(hor_angle_deg=179.999, ver_angle_deg=vfov_deg * 0.999)
-        self.matcher = Matcher(self.matcher_params, cores=cores)
+        self.matcher = Matcher(self.matcher_params, cores=cores, share=share)
         self.homographies = homographies
         self.vfov_deg = vfov_deg
         self.frame_h = f"{frame_prefix}_scan_horizontal"

@@ -29,6 +29,7 @@ from rigsync.calibration.rectify import Rectifier
 
 from .adaptive import AdaptiveRange
 from .cloud import flat_cloud, organized_cloud
+from .cores import CoreShare
 from .depth import clamp_range, disparity_to_depth
 from .matcher import Matcher, Roi
 from .obstacles import Obstacle, ObstacleParams, find_obstacles
@@ -131,13 +132,15 @@ class Pipeline:
         range_curve: RangeCurve | None = None,
         adaptive: AdaptiveRange | None = None,
         cores: int | None = None,
+        share: CoreShare | None = None,
         obstacles: ObstacleParams | None = None,
     ) -> None:
         """``calibration`` may be a loader called with the image size of the
         first pair, for files that do not record it; ``roi="uav"`` is the UAV
         rig's band of rows for whatever size the images turn out to be;
         ``cores`` is how many cores the matcher may use at once (all by
-        default); with ``obstacles`` each result carries its cloud and
+        default), ``share`` the cores it competes for with other matchers
+        (:class:`depth.matcher.Matcher`); with ``obstacles`` each result carries its cloud and
         obstacles (clustering costs 0.1-0.5 s, so a running rig does it in a
         thread of its own instead)."""
         self.matcher_params = matcher or MatcherParams()
@@ -149,7 +152,7 @@ class Pipeline:
         self.frame_v = f"{frame_prefix}_scan_vertical"
         self._roi_spec = roi
         self.roi: Roi | None = None if isinstance(roi, str) else roi
-        self.matcher = Matcher(self.matcher_params, self.roi, cores=cores)
+        self.matcher = Matcher(self.matcher_params, self.roi, cores=cores, share=share)
         m = self.matcher_params
         if adaptive is None and m.adaptive:
             adaptive = AdaptiveRange(m.min_disparity, m.adaptive_min, m.num_disparities)

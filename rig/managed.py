@@ -26,6 +26,7 @@ from rigsync.calibration.io import load_source
 from rigsync.calibration.model import StereoCalibration
 from rigsync.calibration.range_curve import load_range_curve
 from rigsync.depth.adaptive import AdaptiveRange
+from rigsync.depth.cores import MACHINE
 from rigsync.depth.obstacles import (
     Obstacle,
     ObstacleParams,
@@ -49,6 +50,7 @@ from rigsync.sync.runtime import RigRuntime
 
 from .config import _RigBase
 from .held_trigger import HeldTrigger
+from .idle import IDLE, Gone
 from .odometry import OdometryWorker
 from .outputs import LatestStore, UdpObstacleSink
 from .result import RigResult
@@ -326,7 +328,6 @@ class ManagedRig:
         """A pipeline of the rig's current config (matcher, ROI, scan) and
         calibration: what every worker builds when the generation changes."""
         cfg = self.config
-        cores = worker_cores(self.workers)
         if self._panoramic:
             assert self._curve is not None
             # a scan block of the config's own, else the full circle over the
@@ -340,7 +341,7 @@ class ManagedRig:
                 vfov_deg=views.vfov_deg or 60.0,
                 layout=views.layout,
                 frame_prefix=self.name,
-                cores=cores,
+                share=MACHINE,  # strips auto: the cores free when a pair is matched
             )
         m = cfg.matcher
         with self._threads_lock:
@@ -361,7 +362,7 @@ class ManagedRig:
             frame_prefix=self.name,
             range_curve=self._curve,
             adaptive=adaptive,
-            cores=cores,
+            share=MACHINE,  # strips auto: the cores free when a pair is matched
         )
 
     def stop(self) -> list[str]:
@@ -880,9 +881,9 @@ class ManagedRig:
         swaps in a calibration whose right camera is turned back, between two
         pairs, without stopping the rig.
 
-        A check costs 0.6 s of CPU (SIFT on both full views); at normal
-        priority it held the pipeline up long enough to drop pairs, so this
-        thread runs at the lowest priority and takes only idle time."""
+        A check costs 0.3-0.6 s of CPU (SIFT on both full views); even from a
+        thread at the lowest priority it doubled the time of the pairs matched
+        meanwhile, so it runs in the idle process (:mod:`rig.idle`)."""
         auto = self.config.autorect
         latest, pipeline = self.latest, self.pipeline
         if latest is None or pipeline is None:
@@ -892,14 +893,24 @@ class ManagedRig:
         if not isinstance(pipeline, Pipeline) or pipeline.rectifier is None:
             return
         calib = pipeline.rectifier.calibration
-        found = row_alignment(calib, latest.left_raw, latest.right_raw)
+        try:
+            found = IDLE.run(
+                row_alignment, calib, latest.left_raw, latest.right_raw, stop=self._stop
+            )
+        except Gone:
+            return
         if found.inliers < self.MIN_INLIERS:
             return
         self.rectification = found
         self.rectification_at = time.monotonic()
         if auto is None or not found.error_px > auto.apply_above_px:
             return
-        corrected, before, after = correct_rotation(calib, latest.left_raw, latest.right_raw)
+        try:
+            corrected, before, after = IDLE.run(
+                correct_rotation, calib, latest.left_raw, latest.right_raw, stop=self._stop
+            )
+        except Gone:
+            return
         applied = after.error_px < before.error_px
         self.autorect_last = {
             "seq": latest.seq,
@@ -1285,14 +1296,6 @@ class ManagedRig:
 
     def stage_summary(self) -> dict[str, float]:
         return {k: float(np.median(v)) for k, v in self._stage_ms.items() if v}
-
-
-def worker_cores(workers: int) -> int:
-    """The cores each of ``workers`` processing workers may match on: each
-    worker matches its own pairs, so they split the cores. (On two cores, two
-    workers of one strip each sustain more pairs per second than one worker
-    of two strips: benchmarks/pipeline.py, rig runs.)"""
-    return max(1, (os.cpu_count() or 1) // workers)
 
 
 def lower_priority() -> None:

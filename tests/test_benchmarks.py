@@ -33,7 +33,7 @@ def positive(x: object) -> bool:
 
 def test_pipeline_benchmark_reports_every_variant_and_the_rig_run() -> None:
     report = run(
-        "pipeline.py", "--quick", "--iterations", "2", "--rig-seconds", "3", "--rig-modes", "2x1"
+        "pipeline.py", "--quick", "--iterations", "2", "--rig-seconds", "3", "--rig-modes", "2xauto"
     )
     assert set(report) == {"machine", "configs", "clustering", "rig"}
     (uav,) = report["configs"]
@@ -55,7 +55,7 @@ def test_pipeline_benchmark_reports_every_variant_and_the_rig_run() -> None:
     assert (clusters["clusters"], positive(clusters["best_ms"])) == (3, True)
     assert clusters["points"] == pytest.approx(30_000, rel=0.01)
     (rig,) = report["rig"]
-    assert (rig["workers"], rig["strips"]) == (2, 1)
+    assert (rig["workers"], rig["strips"]) == (2, "auto")
     assert positive(rig["processed_per_s"]) and positive(rig["pairs_per_s"])
     counts = rig["counts"]
     assert all(isinstance(v, int) and v >= 0 for v in counts.values())

@@ -8,9 +8,11 @@ import gc
 import itertools
 import threading
 
+import cv2
 import numpy as np
 import pytest
 from pydantic import ValidationError
+from rigsync.depth.cores import CoreShare
 from rigsync.depth.matcher import Matcher, plan_strips
 from rigsync.depth.params import PANORAMIC_MATCHER, UAV_MATCHER, ZED_MATCHER, MatcherParams
 from rigsync.depth.pipeline import Pipeline
@@ -113,6 +115,64 @@ def test_short_bands_use_fewer_strips() -> None:
 )
 def test_auto_strips_follow_the_mode_and_the_cores(params: dict, cores: int, expected: int) -> None:
     assert Matcher(MatcherParams(**params), cores=cores).strips == expected
+
+
+def test_a_share_takes_what_is_free_and_at_least_one() -> None:
+    share = CoreShare(4)
+    assert share.take(3) == 3 and share.free == 1
+    assert share.take(3) == 1 and share.free == 0
+    assert share.take(2) == 1 and share.free == 0  # a worker always has its own core
+    for n in (3, 1, 1):
+        share.give(n)
+    assert share.free == 4
+    with pytest.raises(ValueError, match="at least 1 core"):
+        CoreShare(0)
+
+
+def test_shared_strips_are_the_free_cores_and_leave_the_result_alone() -> None:
+    """A pair matched alone takes every core of the share; one matched while
+    another match holds cores takes what is left; either way the disparity is
+    the one-strip disparity, and the cores come back."""
+    left, right = rectified_band()
+    share = CoreShare(3)
+    one = band_disparity(strips=1)
+    with Matcher(MatcherParams(**UAV_MATCHER), share=share) as m:
+        assert m.strips == 3
+        alone = m.compute_band(left, right, 0, left.shape[1])
+        assert m.last_strips == 3 and share.free == 3
+        with share.cores(2):
+            beside = m.compute_band(left, right, 0, left.shape[1])
+            assert m.last_strips == 1
+        assert share.free == 3
+    assert not differing(alone, one).any()
+    assert not differing(beside, one).any()
+
+
+class CountingShare(CoreShare):
+    def __init__(self, total: int) -> None:
+        super().__init__(total)
+        self.taken: list[int] = []
+
+    def take(self, want: int) -> int:
+        self.taken.append(super().take(want))
+        return self.taken[-1]
+
+
+def test_a_failed_match_gives_its_cores_back() -> None:
+    left, right = rectified_band()
+    share = CountingShare(2)
+    with Matcher(MatcherParams(**UAV_MATCHER), share=share) as m, pytest.raises(cv2.error):
+        m.compute_band(left, right[:, :-8], 0, left.shape[1])  # sizes differ
+    assert share.taken == [2]  # it failed holding them
+    assert share.free == 2
+
+
+def test_explicit_strips_ignore_the_share() -> None:
+    left, right = rectified_band()
+    share = CoreShare(2)
+    with Matcher(MatcherParams(**UAV_MATCHER, strips=2), share=share) as m, share.cores(2):
+        m.compute_band(left, right, 0, left.shape[1])
+        assert m.last_strips == 2
 
 
 @pytest.mark.parametrize("value", [0, -1, 65, "many"])

@@ -18,9 +18,10 @@ from rigsync.drivers.clock import SimClock
 from rigsync.drivers.sim import SimCamera, SimConfig, stereo_geometry
 from rigsync.rig import managed as managed_module
 from rigsync.rig.config import ConfigFile, rig_model
-from rigsync.rig.managed import ManagedRig, detect_in, worker_cores
+from rigsync.rig.managed import ManagedRig, detect_in
 from rigsync.server.app import create_app
 
+from tests.depth.test_matcher import CountingShare
 from tests.waiting import wait_until
 
 pytestmark = pytest.mark.slow  # runs a rig or a whole pipeline: not in make test-fast
@@ -154,18 +155,22 @@ def test_watchers_run_at_the_lowest_priority_and_workers_do_not() -> None:
         managed.stop()
 
 
-def test_rig_workers_split_the_cores_between_them(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(os, "cpu_count", lambda: 4)
-    assert [worker_cores(n) for n in (1, 2, 3, 4, 8)] == [4, 2, 1, 1, 1]
+def test_a_pair_matched_alone_takes_every_core(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two workers, pairs far apart (5 Hz): each match finds the other worker
+    idle and takes the whole machine share, not half of it."""
+    share = CountingShare(3)
+    monkeypatch.setattr(managed_module, "MACHINE", share)
     managed = ManagedRig(
         SimRig(name="cores", kind="sim", trigger=SLOW), time.time_ns() - time.monotonic_ns()
     )
     managed.start()
     try:
         assert managed.workers == 2
-        assert managed.pipeline is not None and managed.pipeline.matcher.strips == 2
+        wait_until(lambda: len(share.taken) >= 5, 60, "five matches")
+        assert share.taken[:5] == [3] * 5
     finally:
         managed.stop()
+    assert share.free == 3
 
 
 def offset_ns() -> int:
