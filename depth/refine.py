@@ -76,7 +76,7 @@ def untextured(view: np.ndarray, contrast: np.ndarray, window: int, factor: floa
     reach = NOISE_REACH * window
     # the count of noise-like pixels (times 255: exact in float32 up to 2^24 / 255)
     count = cv2.boxFilter(noise_like, cv2.CV_32F, (reach, reach), normalize=False)
-    gated = cv2.compare(count, float(255 * NOISE_SHARE * reach * reach), cv2.CMP_GE)
+    gated = (count >= np.float32(255 * NOISE_SHARE * reach * reach)).view(np.uint8)
     # the block's spread and the share both see textured neighbours, which leaves a
     # uniform region's rim (half a block and more) ungated: grow the mask back over it
     grow = 2 * (window // 2 + RIM_PX) + 1
