@@ -329,7 +329,7 @@ def rig_run(seconds: float, workers: int, strips: int | str) -> dict[str, object
         },
         "stage_ms": {k: round(v, 2) for k, v in rig.stage_summary().items()},
         "budget_ms": {
-            k: {q: round(float(np.percentile(v, q)), 1) for q in (50, 99)} if v else None
+            k: {f"p{q}": round(float(np.percentile(v, q)), 1) for q in (50, 99)} if v else None
             for k, v in budget.items()
         },
         "dropped_left": rt.pairer.stats.dropped_left,

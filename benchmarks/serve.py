@@ -57,7 +57,16 @@ async def processed(http: httpx.AsyncClient) -> tuple[int, float]:
     return doc["health"]["runtime"]["processed"], time.monotonic()
 
 
+def cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) the process ``pid`` has used."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 async def ws_client(url: str, stop: asyncio.Event, latencies: list[float] | None) -> int:
+    """Reads every scan; only the latency probe (``latencies`` given) parses
+    them, so that the clients' own CPU takes less from the server's cores."""
     n = 0
     async with websockets.connect(url, max_size=None) as ws:
         await ws.send(json.dumps({"topics": ["scans"]}))
@@ -67,13 +76,15 @@ async def ws_client(url: str, stop: asyncio.Event, latencies: list[float] | None
             except TimeoutError:
                 continue
             now = time.time()
+            if latencies is None:
+                n += text.startswith('{"topic":"scans"')  # the envelope's first key
+                continue
             msg = json.loads(text)
             if msg["topic"] != "scans":
                 continue
             n += 1
-            if latencies is not None:
-                s = msg["stamp"]
-                latencies.append(now - (s["sec"] + s["nanosec"] / 1e9))
+            s = msg["stamp"]
+            latencies.append(now - (s["sec"] + s["nanosec"] / 1e9))
     return n
 
 
@@ -90,7 +101,7 @@ async def mjpeg_client(base: str, view: str, stop: asyncio.Event) -> int:
     return n
 
 
-async def phase(base: str, ws: int, mjpeg: int, seconds: float) -> dict[str, object]:
+async def phase(base: str, pid: int, ws: int, mjpeg: int, seconds: float) -> dict[str, object]:
     stop = asyncio.Event()
     url = base.replace("http://", "ws://") + "/rigs/sim/ws"
     latencies: list[float] = []
@@ -103,7 +114,9 @@ async def phase(base: str, ws: int, mjpeg: int, seconds: float) -> dict[str, obj
         await asyncio.sleep(2.0)  # the clients connect and settle
         latencies.clear()
         n0, t0 = await processed(http)
+        server0, clients0 = cpu_s(pid), time.process_time()
         await asyncio.sleep(seconds)
+        server1, clients1 = cpu_s(pid), time.process_time()
         n1, t1 = await processed(http)
         streams = (await http.get("/rigs/sim/streams")).json()
     stop.set()
@@ -117,6 +130,12 @@ async def phase(base: str, ws: int, mjpeg: int, seconds: float) -> dict[str, obj
             "p50": float(np.percentile(lat, 50)) if lat.size else None,
             "p99": float(np.percentile(lat, 99)) if lat.size else None,
             "n": int(lat.size),
+        },
+        # cores busy on average: the service (rig included) and this benchmark's
+        # clients, which share the machine with it
+        "cpu_cores": {
+            "server": round((server1 - server0) / (t1 - t0), 2),
+            "clients": round((clients1 - clients0) / (t1 - t0), 2),
         },
         "messages_received": sum(g for g in got if isinstance(g, int)),
         "client_errors": [repr(g) for g in got if isinstance(g, BaseException)][:3],
@@ -187,10 +206,10 @@ def main() -> None:
 
         async def run() -> dict[str, object]:
             phases = [
-                await phase(base, 0, 0, args.seconds),
-                await phase(base, 1, 0, args.seconds),
-                await phase(base, 10, args.mjpeg, args.seconds),
-                await phase(base, 50, args.mjpeg, args.seconds),
+                await phase(base, proc.pid, 0, 0, args.seconds),
+                await phase(base, proc.pid, 1, 0, args.seconds),
+                await phase(base, proc.pid, 10, args.mjpeg, args.seconds),
+                await phase(base, proc.pid, 50, args.mjpeg, args.seconds),
             ]
             return {"phases": phases, "rss": await churn(base, proc.pid, args.minutes)}
 

@@ -49,6 +49,13 @@ def rate(client: httpx.Client, seconds: float) -> float:
     return (n1 - n0) / (t1 - t0)
 
 
+def cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) the process ``pid`` has used."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def rig_latency(client: httpx.Client) -> dict[str, float | None]:
     return client.get("/rigs/sim").json()["latency_ms"]
 
@@ -62,7 +69,7 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
 
 
 def phase(
-    base: str, endpoint: str, clients: int, seconds: float, rate_hz: float, wait: bool
+    base: str, pid: int, endpoint: str, clients: int, seconds: float, rate_hz: float, wait: bool
 ) -> dict[str, object]:
     stop = threading.Event()
     answered = [0] * clients
@@ -97,7 +104,9 @@ def phase(
     with httpx.Client(base_url=base, timeout=10.0) as c:
         time.sleep(1.0)  # let the clients get going
         del latency_ms[:]
+        t0, server0, clients0 = time.monotonic(), cpu_s(pid), time.process_time()
         pairs_per_s = rate(c, seconds)
+        t1, server1, clients1 = time.monotonic(), cpu_s(pid), time.process_time()
         rig_ms = rig_latency(c)
     stop.set()
     for t in threads:
@@ -112,6 +121,11 @@ def phase(
         "failed": sum(failed),
         "rig_latency_ms": rig_ms,
         "trigger_to_answer_ms": percentiles(latency_ms),
+        # cores busy on average: the service and these clients, on one machine
+        "cpu_cores": {
+            "server": round((server1 - server0) / (t1 - t0), 2),
+            "clients": round((clients1 - clients0) / (t1 - t0), 2),
+        },
     }
 
 
@@ -168,7 +182,8 @@ def main() -> None:
             idle = rate(c, args.seconds)
             idle_ms = rig_latency(c)
         phases = [
-            phase(base, e, args.clients, args.seconds, args.rate, args.wait) for e in args.endpoints
+            phase(base, proc.pid, e, args.clients, args.seconds, args.rate, args.wait)
+            for e in args.endpoints
         ]
         for p in phases:
             p["ratio_to_idle"] = p["pairs_per_s"] / idle if idle > 0 else None

@@ -57,7 +57,7 @@ def noise_level(view: np.ndarray, window: int) -> np.ndarray:
     """Per pixel, the RMS (grey levels) of the noise-only high-pass over the
     ``window`` x ``window`` block: the local noise a block's spread is
     compared with."""
-    h = grey(view).astype(np.float32)
+    h = grey(view).astype(np.float32, order="C")  # C order: filter2D writes into it
     cv2.filter2D(h, -1, _HIGH_PASS, dst=h, borderType=cv2.BORDER_REFLECT)
     cv2.multiply(h, h, dst=h)  # in place, as texture.local_contrast says why
     cv2.boxFilter(h, -1, (window, window), dst=h)

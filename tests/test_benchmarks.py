@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -70,6 +71,12 @@ def test_pipeline_benchmark_reports_every_variant_and_the_rig_run() -> None:
     )
     assert counts["processed"] > 0
     assert abs(counts["pairs"] - accounted) <= rig["in_flight_max"]
+    budget = rig["budget_ms"]
+    assert set(budget) == {"frames", "waiting", "processing", "total"}
+    # the sim's frames are complete exposure + read-out + transfer after the pulse
+    assert budget["frames"]["p50"] == pytest.approx(0.2 + 18.0 + 2.0, abs=0.5)
+    assert positive(budget["processing"]["p50"]) and budget["waiting"]["p50"] >= 0
+    assert budget["total"]["p50"] >= budget["frames"]["p50"] + budget["processing"]["p50"] - 1.0
 
 
 def test_calibration_benchmark_compares_with_opencv_and_the_truth() -> None:
@@ -107,6 +114,9 @@ def test_service_clients_benchmark_reports_each_phase() -> None:
         assert p["clients"] == 2 and p["failed"] == 0
         assert positive(p["requests_per_s"]) and positive(p["pairs_per_s"])
         assert p["ratio_to_idle"] == pytest.approx(p["pairs_per_s"] / report["idle_pairs_per_s"])
+        cpu = p["cpu_cores"]
+        assert positive(cpu["server"]) and positive(cpu["clients"])  # each measured apart
+        assert cpu["server"] + cpu["clients"] <= (os.cpu_count() or 1) + 0.1
 
 
 def test_pairing_benchmark_reports_every_strategy() -> None:

@@ -420,15 +420,29 @@ class Session:
                 await self.send_pair(latest)
 
     async def send_pair(self, latest: RigResult) -> None:
+        """A pair's messages, each made once for every client that has lost as
+        many pairs (the envelope's ``dropped``: all of them, while none is
+        behind) and sent as that one string."""
         dropped = self.sub.dropped
         if "scans" in self.topics:
-            body = await scans_json(self.cache, self.stream.rig, latest)
-            await self.ws.send_text(message("scans", latest.seq, latest.stamp_ns, dropped, body))
+
+            async def scans() -> str:
+                body = await scans_json(self.cache, self.stream.rig, latest)
+                return message("scans", latest.seq, latest.stamp_ns, dropped, body)
+
+            key = ("message", "scans", latest.seq, latest.stamp_ns, dropped)
+            await self.ws.send_text(await self.stream.encoded(key, scans))
         if "obstacles" in self.topics:
             found = await obstacles_json(self.stream)
             if found is not None and found[0] != self.obstacle_seq:
                 self.obstacle_seq = found[0]
-                await self.ws.send_text(message("obstacles", found[0], found[1], dropped, found[2]))
+                seq, stamp_ns, body = found
+
+                async def obstacles() -> str:
+                    return message("obstacles", seq, stamp_ns, dropped, body)
+
+                key = ("message", "obstacles", seq, stamp_ns, dropped)
+                await self.ws.send_text(await self.stream.encoded(key, obstacles))
 
     async def send_odometry(self) -> None:
         """The newest pose, once (nothing while the rig runs no odometry)."""

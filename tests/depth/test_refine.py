@@ -58,6 +58,25 @@ def test_the_high_pass_reads_white_noise_at_its_level() -> None:
         assert np.median(noise_level(view, 5)) == pytest.approx(sigma, rel=0.1)
 
 
+def test_the_gate_reads_views_of_any_memory_layout() -> None:
+    """A column slice, a transposed (panoramic) view and a BGR view gate as
+    their contiguous grey copies do."""
+    region = np.zeros((H, W), bool)
+    region[:, W // 2 :] = True
+    left, _ = with_noisy_region(plane_pair(texture(1, 1.0, 12.0)), region, 1.0, seed=5)
+    wide = np.ascontiguousarray(np.hstack([left[:, :7], left, left[:, :7]]))
+    views = {
+        "slice": wide[:, 7 : 7 + W],
+        "transposed": np.ascontiguousarray(left.T).T,
+        "bgr": cv2.cvtColor(left, cv2.COLOR_GRAY2BGR),
+    }
+    want = untextured(left, local_contrast(left, 5), 5, 1.3)
+    assert 0.3 < want.mean() < 0.7  # the noisy half, and not the textured one
+    for name, view in views.items():
+        got = untextured(view, local_contrast(view, 5), 5, 1.3)
+        assert np.array_equal(got, want), name
+
+
 @pytest.mark.parametrize(("lr_check", "mode"), [(True, "3way"), (True, "sgbm"), (False, "sgbm")])
 @pytest.mark.parametrize("sigma", [0.5, 1.0, 2.0, 4.0, 8.0])
 @pytest.mark.parametrize("shape", ["half", "square"])

@@ -12,6 +12,7 @@ import asyncio
 import importlib
 import io
 import itertools
+import json
 import threading
 import time
 from collections.abc import Iterator
@@ -445,3 +446,63 @@ def test_waiting_clients_do_not_hold_up_others(service: httpx.Client) -> None:
     assert others[:5] == [200] * 5
     assert others[5] == 40  # answered while all 40 still waited
     assert waited == [504] * 40
+
+
+class _SentTexts:
+    """What a WebSocket session needs of its socket: the app, and a send."""
+
+    def __init__(self, app: FastAPI) -> None:
+        self.app = app
+        self.texts: list[str] = []
+
+    async def send_text(self, text: str) -> None:
+        self.texts.append(text)
+
+
+def test_websocket_clients_share_one_message_per_pair(
+    stopped_app: FastAPI, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Five clients with nothing lost get one string, made once; a client that
+    has lost pairs gets its own (its ``dropped`` differs), made once more."""
+    from rigsync.server.streams import hub_of
+
+    # by import name: the routes package names its router ``streams`` too
+    routes = importlib.import_module("rigsync.server.routes.streams")
+
+    made: list[tuple[str, int]] = []
+    real = routes.message
+
+    def counting(topic: str, seq: int | None, stamp_ns: int, dropped: int, body: str) -> str:
+        made.append((topic, dropped))
+        return real(topic, seq, stamp_ns, dropped, body)
+
+    monkeypatch.setattr(routes, "message", counting)
+    rig = stopped_app.state.manager.get("sim")
+    stream = hub_of(stopped_app).stream(rig)
+    cache = stopped_app.state.encoder
+
+    async def run() -> list[_SentTexts]:
+        sockets = [_SentTexts(stopped_app) for _ in range(6)]
+        sessions = [
+            routes.Session(s, stream, stopped_app.state.manager, ("scans",), 1, cache)  # type: ignore[arg-type]
+            for s in sockets
+        ]
+        sessions[-1].sub.dropped = 2
+        try:
+            await asyncio.gather(*(s.send_pair(rig.latest) for s in sessions))
+        finally:
+            for s in sessions:
+                stream.unsubscribe(s.sub)
+        return sockets
+
+    sockets = asyncio.run(run())
+    texts = [s.texts[0] for s in sockets]
+    assert all(len(s.texts) == 1 for s in sockets)
+    assert all(t is texts[0] for t in texts[:5])  # one object, not five equal ones
+    assert made == [("scans", 0), ("scans", 2)]
+    first, last = json.loads(texts[0]), json.loads(texts[5])
+    assert first["seq"] == last["seq"] == rig.latest.seq
+    assert (first["dropped"], last["dropped"]) == (0, 2)
+    for m in (first, last):
+        assert m["data"].pop("age_s") >= 0  # the message's age when it was made
+    assert first["data"] == last["data"] and first["data"]["horizontal"]
