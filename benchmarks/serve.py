@@ -34,7 +34,8 @@ app = create_app()
 if "/rigs/{rig}/ws" not in {getattr(r, "path", "") for r in app.routes}:
     app.include_router(router)
 uvicorn.run(app, host="127.0.0.1", port=int(sys.argv[1]), log_level="warning",
-            timeout_graceful_shutdown=3, ws=WS_PROTOCOL or "auto")
+            timeout_graceful_shutdown=3, ws=WS_PROTOCOL or "auto",
+            ws_per_message_deflate=False)  # as rigsync serve runs it
 """
 
 

@@ -11,7 +11,9 @@ before results were encoded once per pair, 20 clients polling
 ``/depth/latest`` (120 requests/s) took it from 20 to about 7-10.
 Reports the pair rate of each phase and its ratio to the idle rate, the
 requests answered, the rig's own trigger-to-result latency (``/rigs/sim``,
-its last 512 pairs) and the clients' trigger-to-answer latency (the answer's
+its last 512 pairs, which reach back into the phase before and the clients'
+start; and ``rig_latency_window_ms``, the pairs of the measured window alone,
+from ``/metrics``' histogram) and the clients' trigger-to-answer latency (the answer's
 ``X-Rigsync-Stamp-Ns``, wall clock, against the wall clock at receipt: it
 includes the time a result waits for the next poll). Prints one JSON object.
 """
@@ -29,6 +31,7 @@ import threading
 import time
 
 import httpx
+from prometheus_client.parser import text_string_to_metric_families
 
 
 def free_port() -> int:
@@ -58,6 +61,49 @@ def cpu_s(pid: int) -> float:
 
 def rig_latency(client: httpx.Client) -> dict[str, float | None]:
     return client.get("/rigs/sim").json()["latency_ms"]
+
+
+def latency_buckets(client: httpx.Client) -> dict[float, float]:
+    """The sim rig's cumulative trigger-to-result histogram from ``/metrics``:
+    upper bound (s) -> pairs at or under it."""
+    text = client.get("/metrics").text
+    out: dict[float, float] = {}
+    for family in text_string_to_metric_families(text):
+        if family.name != "rigsync_pair_latency_seconds":
+            continue
+        for sample in family.samples:
+            if sample.name.endswith("_bucket") and sample.labels.get("rig") == "sim":
+                out[float(sample.labels["le"])] = sample.value
+    return out
+
+
+def window_quantiles(
+    before: dict[float, float], after: dict[float, float]
+) -> dict[str, float | None]:
+    """p50 and p99 (ms) of the pairs published between two scrapes, as
+    Prometheus' histogram_quantile reads them: linear inside the bucket that
+    holds the quantile (so only as fine as the buckets)."""
+    bounds = sorted(after)
+    counts = [after[b] - before.get(b, 0.0) for b in bounds]
+    total = counts[-1] if counts else 0.0
+    out: dict[str, float | None] = {}
+    for name, q in (("p50", 0.5), ("p99", 0.99)):
+        if total <= 0:
+            out[name] = None
+            continue
+        rank = q * total
+        lower, below = 0.0, 0.0
+        for bound, count in zip(bounds, counts, strict=True):
+            if count >= rank:
+                if bound == float("inf"):
+                    out[name] = lower * 1e3  # past the last bound: its lower edge
+                else:
+                    share = (rank - below) / (count - below) if count > below else 1.0
+                    out[name] = (lower + (bound - lower) * share) * 1e3
+                break
+            lower, below = bound, count
+    out["pairs"] = total
+    return out
 
 
 def percentiles(values: list[float]) -> dict[str, float | None]:
@@ -105,8 +151,10 @@ def phase(
         time.sleep(1.0)  # let the clients get going
         del latency_ms[:]
         t0, server0, clients0 = time.monotonic(), cpu_s(pid), time.process_time()
+        buckets0 = latency_buckets(c)
         pairs_per_s = rate(c, seconds)
         t1, server1, clients1 = time.monotonic(), cpu_s(pid), time.process_time()
+        window_ms = window_quantiles(buckets0, latency_buckets(c))
         rig_ms = rig_latency(c)
     stop.set()
     for t in threads:
@@ -120,6 +168,7 @@ def phase(
         "requests_per_s": sum(answered) / (seconds + 1.0),
         "failed": sum(failed),
         "rig_latency_ms": rig_ms,
+        "rig_latency_window_ms": window_ms,
         "trigger_to_answer_ms": percentiles(latency_ms),
         # cores busy on average: the service and these clients, on one machine
         "cpu_cores": {
@@ -179,7 +228,9 @@ def main() -> None:
                     raise SystemExit("the service gave no scan within 60 s")
                 time.sleep(0.2)
             time.sleep(2.0)  # steady state
+            buckets0 = latency_buckets(c)
             idle = rate(c, args.seconds)
+            idle_window_ms = window_quantiles(buckets0, latency_buckets(c))
             idle_ms = rig_latency(c)
         phases = [
             phase(base, proc.pid, e, args.clients, args.seconds, args.rate, args.wait)
@@ -199,6 +250,7 @@ def main() -> None:
                 "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
                 "idle_pairs_per_s": idle,
                 "idle_rig_latency_ms": idle_ms,
+                "idle_rig_latency_window_ms": idle_window_ms,
                 "phases": phases,
             }
         )

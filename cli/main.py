@@ -187,6 +187,9 @@ def serve(
             port=port,
             log_level=level,
             ws=WS_PROTOCOL or "auto",
+            # declined: a deflate context per client compressed every message once per
+            # client (50 clients: 0.7 of the event loop's time, the rig's scans 330 ms late)
+            ws_per_message_deflate=False,
             timeout_graceful_shutdown=5,  # a last resort: streams end on the signal
         ),
         on_exit=hub_of(application).shutdown.begin,

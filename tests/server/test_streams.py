@@ -269,6 +269,22 @@ def test_websocket_pushes_every_pair_in_trigger_order(client: httpx.Client, base
     assert 0.0 < time.time() - stamp < 5.0
 
 
+def test_websocket_messages_are_not_deflated_per_client(base: str) -> None:
+    """The client offers permessage-deflate (as browsers and websockets do);
+    the service declines it, since each client's own deflate context would
+    compress every message once per client."""
+
+    async def negotiated() -> tuple[str | None, dict]:
+        async with websockets.connect(ws_url(base), compression="deflate") as ws:
+            await ws.send(json.dumps({"topics": ["scans"]}))
+            first = json.loads(await asyncio.wait_for(ws.recv(), LIMIT_S))
+            return ws.response.headers.get("Sec-WebSocket-Extensions"), first
+
+    extensions, first = asyncio.run(negotiated())
+    assert extensions is None
+    assert first["topic"] == "subscribed"  # the stream works without it
+
+
 def test_websocket_default_topics_and_health_rate(base: str) -> None:
     msgs, took = asyncio.run(
         collect(ws_url(base), None, 2.5, until=lambda out: health_count(out) >= 2)
