@@ -354,6 +354,7 @@ class SimCamera(CameraBase):
         self._side_id = SIDES.index(side)
         self._exposure_ms = exposure_ms
         self._exposure_ref_ms = exposure_ms
+        self._render_buffers: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._gain = float(gain)
         self._base_gain = float(gain)
         self._auto_gain = auto_gain
@@ -598,19 +599,32 @@ class SimCamera(CameraBase):
         scale *= (
             world.illumination(scene_t, self._base_gain) * self._exposure_ms / self._exposure_ref_ms
         )
-        signal = radiance * np.float32(0.0 if world.covered(side, scene_t) else scale)
+        # into buffers kept per view (only the sensor thread renders): a fresh
+        # full-frame array per step costs its page faults, 3.6 ms a frame in the
+        # service (whose malloc maps big blocks afresh) against 1.1 ms
+        signal, noise = self._buffers(side, radiance.shape)
+        gain_now = np.float32(0.0 if world.covered(side, scene_t) else scale)
+        np.multiply(radiance, gain_now, out=signal)
         if world.config.noise_std > 0.0:
             # OpenCV's generator is per thread and 4x faster than numpy's here;
             # seeding it per (seed, camera, trigger) keeps every image reproducible
             cv2.setRNGSeed(hash((world.config.seed, side_id, seq & 0xFFFFFFFF)) & 0x7FFFFFFF)
-            noise = np.empty_like(signal)
             # mean and stddev as numbers, which the binding takes (InputArray
             # scalars) and the stubs, typing them as arrays only, do not allow
             cv2.randn(noise, 0.0, world.config.noise_std)  # type: ignore[call-overload]
             signal += noise
-        image = np.clip(signal + 0.5, 0, 255).astype(np.uint8)
+        signal += np.float32(0.5)
+        image = np.clip(signal, 0, 255, out=signal).astype(np.uint8)
         code.stamp(image, seq)
         return image
+
+    def _buffers(self, side: str, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """The float32 signal and noise buffers of ``side``'s view."""
+        bufs = self._render_buffers.get(side)
+        if bufs is None or bufs[0].shape != shape:
+            bufs = (np.empty(shape, np.float32), np.empty(shape, np.float32))
+            self._render_buffers[side] = bufs
+        return bufs
 
     def _deliver(
         self, image: np.ndarray, exposure_ns: int, ready_ns: int, gain: float | None = None
