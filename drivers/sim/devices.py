@@ -603,8 +603,8 @@ class SimCamera(CameraBase):
         # full-frame array per step costs its page faults, 3.6 ms a frame in the
         # service (whose malloc maps big blocks afresh) against 1.1 ms
         signal, noise = self._buffers(side, radiance.shape)
-        gain_now = np.float32(0.0 if world.covered(side, scene_t) else scale)
-        np.multiply(radiance, gain_now, out=signal)
+        level = np.float32(0.0 if world.covered(side, scene_t) else scale)
+        np.multiply(radiance, level, out=signal)
         if world.config.noise_std > 0.0:
             # OpenCV's generator is per thread and 4x faster than numpy's here;
             # seeding it per (seed, camera, trigger) keeps every image reproducible
