@@ -51,11 +51,14 @@ class IdleProcess:
 
     def _start(self) -> subprocess.Popen[bytes]:
         if self._child is None or self._child.poll() is not None:
+            # the parent's import path, so the child finds what the parent found
+            path = os.pathsep.join(p for p in sys.path if p)
             self._child = subprocess.Popen(
                 [sys.executable, "-m", "rigsync.rig.idle"],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 close_fds=True,
+                env={**os.environ, "PYTHONPATH": path},
             )
             self.started += 1
         return self._child
