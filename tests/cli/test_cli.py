@@ -204,6 +204,17 @@ OUTPUTS = {
 }
 
 
+def depth_with_matcher(sim_pair: Path, tmp_path: Path, name: str, matcher: str) -> np.ndarray:
+    """The disparity ``rigsync depth --config`` writes for the pair with a sim
+    rig whose ``matcher:`` block is ``{matcher}``."""
+    cfg = tmp_path / f"{name}.yaml"
+    cfg.write_text(f"rigs:\n  - {{name: sim, kind: sim, matcher: {{{matcher}}}}}\n")
+    out = tmp_path / name
+    result = runner.invoke(app, depth_args(sim_pair, out, "--config", str(cfg)))
+    assert result.exit_code == 0, result.output
+    return np.load(out / "disparity.npy")
+
+
 def test_depth_runs_the_left_right_check_unless_the_config_says(
     sim_pair: Path, tmp_path: Path
 ) -> None:
@@ -213,15 +224,8 @@ def test_depth_runs_the_left_right_check_unless_the_config_says(
     (the check only removes), and it removes something."""
     from rigsync.depth.params import MatcherParams
 
-    runs = {}
-    for name, extra in (("default", ""), ("off", ", lr_check: false")):
-        cfg = tmp_path / f"{name}.yaml"
-        cfg.write_text(f"rigs:\n  - {{name: sim, kind: sim, matcher: {{fill_gap: 0{extra}}}}}\n")
-        out = tmp_path / name
-        result = runner.invoke(app, depth_args(sim_pair, out, "--config", str(cfg)))
-        assert result.exit_code == 0, result.output
-        runs[name] = np.load(out / "disparity.npy")
-    checked, unchecked = runs["default"], runs["off"]
+    checked = depth_with_matcher(sim_pair, tmp_path, "default", "fill_gap: 0")
+    unchecked = depth_with_matcher(sim_pair, tmp_path, "off", "fill_gap: 0, lr_check: false")
     kept = np.isfinite(checked)
     assert np.array_equal(checked[kept], unchecked[kept])
     assert kept.sum() < np.isfinite(unchecked).sum()
@@ -233,14 +237,10 @@ def test_depth_matches_in_3way_unless_the_config_names_a_mode(
 ) -> None:
     """rigsync depth takes SGBM's 3way mode for one pair (docs/tuning.md), though
     the sim kind's preset says ``sgbm``; a mode the config's block names wins."""
-    runs = {}
-    for name, extra in (("default", ""), ("3way", ", mode: 3way"), ("sgbm", ", mode: sgbm")):
-        cfg = tmp_path / f"{name}.yaml"
-        cfg.write_text(f"rigs:\n  - {{name: sim, kind: sim, matcher: {{fill_gap: 8{extra}}}}}\n")
-        out = tmp_path / name
-        result = runner.invoke(app, depth_args(sim_pair, out, "--config", str(cfg)))
-        assert result.exit_code == 0, result.output
-        runs[name] = np.load(out / "disparity.npy")
+    runs = {
+        name: depth_with_matcher(sim_pair, tmp_path, name, f"fill_gap: 8{extra}")
+        for name, extra in (("default", ""), ("3way", ", mode: 3way"), ("sgbm", ", mode: sgbm"))
+    }
     assert np.array_equal(runs["default"], runs["3way"], equal_nan=True)
     assert not np.array_equal(runs["default"], runs["sgbm"], equal_nan=True)
 
