@@ -14,7 +14,6 @@ import asyncio
 import json
 import os
 import platform
-import socket
 import subprocess
 import sys
 import time
@@ -22,6 +21,7 @@ import time
 import httpx
 import numpy as np
 import websockets
+from service_clients import cpu_s, free_port  # the sibling benchmark in this folder
 
 SERVE = """
 import sys
@@ -39,12 +39,6 @@ uvicorn.run(app, host="127.0.0.1", port=int(sys.argv[1]), log_level="warning",
 """
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def rss_mb(pid: int) -> float:
     with open(f"/proc/{pid}/status") as f:
         for line in f:
@@ -56,13 +50,6 @@ def rss_mb(pid: int) -> float:
 async def processed(http: httpx.AsyncClient) -> tuple[int, float]:
     doc = (await http.get("/rigs/sim")).json()
     return doc["health"]["runtime"]["processed"], time.monotonic()
-
-
-def cpu_s(pid: int) -> float:
-    """CPU seconds (user + system) the process ``pid`` has used."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 async def ws_client(url: str, stop: asyncio.Event, latencies: list[float] | None) -> int:
