@@ -26,7 +26,7 @@ import contextlib
 import json
 import logging
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Path, Query, Request, WebSocket
@@ -427,11 +427,9 @@ class Session:
         if "scans" in self.topics:
 
             async def scans() -> str:
-                body = await scans_json(self.cache, self.stream.rig, latest)
-                return message("scans", latest.seq, latest.stamp_ns, dropped, body)
+                return await scans_json(self.cache, self.stream.rig, latest)
 
-            key = ("message", "scans", latest.seq, latest.stamp_ns, dropped)
-            await self.ws.send_text(await self.stream.encoded(key, scans))
+            await self.send_shared("scans", latest.seq, latest.stamp_ns, dropped, scans)
         if "obstacles" in self.topics:
             found = await obstacles_json(self.stream)
             if found is not None and found[0] != self.obstacle_seq:
@@ -439,10 +437,26 @@ class Session:
                 seq, stamp_ns, body = found
 
                 async def obstacles() -> str:
-                    return message("obstacles", seq, stamp_ns, dropped, body)
+                    return body
 
-                key = ("message", "obstacles", seq, stamp_ns, dropped)
-                await self.ws.send_text(await self.stream.encoded(key, obstacles))
+                await self.send_shared("obstacles", seq, stamp_ns, dropped, obstacles)
+
+    async def send_shared(
+        self,
+        topic: str,
+        seq: int,
+        stamp_ns: int,
+        dropped: int,
+        body: Callable[[], Awaitable[str]],
+    ) -> None:
+        """``topic``'s message for pair ``seq``, the one string made by the
+        first client with this ``dropped`` to send it."""
+
+        async def make() -> str:
+            return message(topic, seq, stamp_ns, dropped, await body())
+
+        key = ("message", topic, seq, stamp_ns, dropped)
+        await self.ws.send_text(await self.stream.encoded(key, make))
 
     async def send_odometry(self) -> None:
         """The newest pose, once (nothing while the rig runs no odometry)."""
