@@ -40,6 +40,7 @@ from rigsync.calibration.model import StereoCalibration
 from rigsync.calibration.range_curve import fit_range_curve
 from rigsync.depth.cloud import cluster_depth_adaptive, flat_cloud
 from rigsync.depth.matcher import Matcher, create_matcher
+from rigsync.depth.obstacles import ObstacleParams, obstacles_from_depth
 from rigsync.depth.panoramic import PanoramicPipeline, rotate_in
 from rigsync.depth.params import MatcherParams, matcher_preset
 from rigsync.depth.pipeline import Pipeline
@@ -246,7 +247,10 @@ def compare(
 
 def clustering(runs: int) -> dict[str, object]:
     """The depth-adaptive DBSCAN on a full frame's cloud: a wall at 12 m, a
-    block at 3 m and a post at 1.6 m filling 752x240, 1/6 of it clustered."""
+    block at 3 m and a post at 1.6 m filling 752x240, 1/6 of it clustered;
+    then the obstacles of that frame with each ``clustering`` (grid: the
+    image's neighbours, every 3rd pixel; cloud: 10 % of the points, outlier
+    removal and a k-d tree), interleaved."""
     w, h, f = 752, 240, 417.6
     cx, cy = (w - 1) / 2, (h - 1) / 2
     depth = np.full((h, w), 12.0, dtype=np.float32)
@@ -263,7 +267,25 @@ def clustering(runs: int) -> dict[str, object]:
         labels = cluster_depth_adaptive(pts)
         times.append((time.perf_counter() - t0) * 1e3)
         clusters = int(labels.max()) + 1
-    return {"points": len(pts), "clusters": clusters, "best_ms": round(min(times), 1)}
+    out: dict[str, object] = {
+        "points": len(pts),
+        "clusters": clusters,
+        "best_ms": round(min(times), 1),
+    }
+    methods = {m: ObstacleParams(clustering=m) for m in ("grid", "cloud")}
+    found = {m: len(obstacles_from_depth(depth, f, f, cx, cy, p)) for m, p in methods.items()}
+    spent = interleave(
+        {m: lambda p=p: obstacles_from_depth(depth, f, f, cx, cy, p) for m, p in methods.items()},
+        max(3, runs),
+    )
+    out["obstacles_from_depth"] = {
+        m: {"obstacles": found[m], "median_ms": round(statistics.median(spent[m]), 1)}
+        for m in methods
+    }
+    out["obstacles_grid_to_cloud"] = round(
+        statistics.median(spent["grid"]) / statistics.median(spent["cloud"]), 3
+    )
+    return out
 
 
 def rig_run(seconds: float, workers: int, strips: int | str) -> dict[str, object]:

@@ -243,12 +243,7 @@ def cluster_depth_adaptive(
     (one core of a shared 2-core VM); 30k points of that scene, 0.23 s.
     It matches the O(n²) definition exactly (see the tests).
     """
-    if eps0_m <= 0:
-        raise ValueError(f"eps0_m must be > 0, got {eps0_m:g}")
-    if eps_per_m < 0:
-        raise ValueError(f"eps_per_m must be >= 0, got {eps_per_m:g}")
-    if min_samples < 1:
-        raise ValueError(f"min_samples must be >= 1, got {min_samples}")
+    _check_radius(eps0_m, eps_per_m, min_samples)
     pts = _as_points(points)
     n = len(pts)
     labels = np.full(n, -1, dtype=np.int64)
@@ -256,7 +251,37 @@ def cluster_depth_adaptive(
         return labels
     radii = eps0_m + eps_per_m * np.maximum(pts[:, 2], 0.0)
     order, i, j, d = _neighbour_pairs(pts, radii, eps0_m, eps_per_m)
-    radii = radii[order]  # from here on every index is into pts[order]
+    # from here on every index is into pts[order]; ties go to the earlier input point
+    labels = _dbscan(n, i, j, d, radii[order], min_samples, order)
+    out = np.full(n, -1, dtype=np.int64)
+    out[order] = labels
+    return _by_first_appearance(out)
+
+
+def _check_radius(eps0_m: float, eps_per_m: float, min_samples: int) -> None:
+    if eps0_m <= 0:
+        raise ValueError(f"eps0_m must be > 0, got {eps0_m:g}")
+    if eps_per_m < 0:
+        raise ValueError(f"eps_per_m must be >= 0, got {eps_per_m:g}")
+    if min_samples < 1:
+        raise ValueError(f"min_samples must be >= 1, got {min_samples}")
+
+
+def _dbscan(
+    n: int,
+    i: np.ndarray,
+    j: np.ndarray,
+    d: np.ndarray,
+    radii: np.ndarray,
+    min_samples: int,
+    rank: np.ndarray,
+) -> np.ndarray:
+    """DBSCAN labels (-1 = noise, clusters numbered arbitrarily) of ``n``
+    points from their candidate pairs: each unordered pair ``(i, j)`` at
+    distance ``d`` once, every pair with ``d <= max(r_i, r_j)`` among them.
+    A border point within the balls of several core points joins the
+    nearest, ties to the one of the smallest ``rank``."""
+    labels = np.full(n, -1, dtype=np.int64)
     i_holds = d <= radii[i]  # j lies in i's ball
     j_holds = d <= radii[j]
     counts = 1 + np.bincount(i[i_holds], minlength=n) + np.bincount(j[j_holds], minlength=n)
@@ -277,19 +302,143 @@ def cluster_depth_adaptive(
     member = np.concatenate([j[a], i[b]])
     if member.size:
         dist = np.concatenate([d[a], d[b]])
-        by = np.lexsort((order[owner], dist, member))  # per border point, the nearest core
+        by = np.lexsort((rank[owner], dist, member))  # per border point, the nearest core
         _, first_of = np.unique(member[by], return_index=True)
         pick = by[first_of]
         labels[member[pick]] = labels[owner[pick]]
+    return labels
 
-    out = np.full(n, -1, dtype=np.int64)
-    out[order] = labels
-    # number the clusters by first appearance in the input
+
+def _by_first_appearance(labels: np.ndarray) -> np.ndarray:
+    """``labels`` renumbered 0, 1, ... in the order of each cluster's first
+    point, so the labels of a cloud are deterministic."""
+    out = labels.copy()
     clustered = out >= 0
+    if not clustered.any():
+        return out
     uniq, first = np.unique(out[clustered], return_index=True)
     rank = np.empty(int(uniq.max()) + 1, dtype=np.int64)
     rank[uniq[np.argsort(first)]] = np.arange(uniq.size)
     out[clustered] = rank[out[clustered]]
+    return out
+
+
+def grid_stride(fraction: float) -> int:
+    """The row and column step that keeps about ``fraction`` of an image's
+    pixels (``round(fraction ** -0.5)``: 0.1 -> every 3rd, 1/9 of them)."""
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction:g}")
+    return max(1, round(fraction**-0.5))
+
+
+def cluster_grid(
+    grid: np.ndarray,
+    *,
+    eps0_m: float = 0.05,
+    eps_per_m: float = 0.02,
+    min_samples: int = 8,
+    reach: int = 2,
+) -> np.ndarray:
+    """DBSCAN labels (H, W) int64 (-1 = noise or no point) of an organized
+    cloud (H, W, 3) (:func:`organized_cloud`, NaN = no point), with the
+    neighbourhood of :func:`cluster_depth_adaptive` cut to the image:
+    point ``p``'s neighbours are the points of the ``(2·reach+1)²`` pixels
+    around it that lie within ``eps(z_p)`` of it. The core, border and noise
+    rules are DBSCAN's, ties to the earlier pixel in raster order, and
+    clusters are numbered in raster order of their first pixel.
+
+    Why the image: neighbours in space are neighbours in the image, except
+    across a depth edge, where the ball test parts them anyway. Searching
+    the image window alone makes the pair search a fixed number of array
+    shifts (a dozen at reach 2) instead of a k-d tree over the cloud: on a
+    752 x 240 frame kept at every 3rd pixel (20k points) it takes a few
+    milliseconds, where the cloud's search over 10 % of the pixels took
+    50-80 ms. What it gives up: two points farther apart in the image than
+    ``reach`` grid steps are never neighbours, so a gap of ``reach`` or more
+    empty pixels splits a surface that a radius in space would bridge
+    (:func:`depth.refine.fill_rows` closes the short row gaps first).
+    """
+    _check_radius(eps0_m, eps_per_m, min_samples)
+    if reach < 1:
+        raise ValueError(f"reach must be >= 1, got {reach}")
+    if grid.ndim != 3 or grid.shape[2] != 3:
+        raise ValueError(f"grid must have shape (H, W, 3), got {grid.shape}")
+    h, w, _ = grid.shape
+    valid = np.isfinite(grid).all(axis=2)
+    out = np.full((h, w), -1, dtype=np.int64)
+    n = int(valid.sum())
+    if n == 0:
+        return out
+    # The grid padded by `reach` empty columns on the right and rows at the
+    # bottom, flattened: the pixel (dy, dx) after another is then a fixed
+    # flat offset (dy·width + dx) that never wraps onto a real pixel, and
+    # each offset is two contiguous slices of the flat arrays.
+    wp = w + reach
+    size = (h + reach) * wp
+    ok = np.zeros((h + reach, wp), dtype=bool)
+    ok[:h, :w] = valid
+    ok = ok.ravel()
+    xyz = [np.full((h + reach, wp), np.nan, dtype=np.float32) for _ in range(3)]
+    for c, plane in enumerate(xyz):
+        plane[:h, :w] = np.where(valid, grid[..., c], np.nan)
+    x, y, z = (plane.ravel() for plane in xyz)
+    r2 = np.square(np.float32(eps0_m) + np.float32(eps_per_m) * np.maximum(z, 0))  # NaN: none
+    idx = np.full(size, -1, dtype=np.int64)
+    idx[ok] = np.arange(n)
+    # each unordered pair of pixels within the window once: the half window
+    # after a pixel in raster order
+    steps = [dx for dx in range(1, reach + 1)] + [
+        dy * wp + dx for dy in range(1, reach + 1) for dx in range(-reach, reach + 1)
+    ]
+    counts = ok.astype(np.int32)  # the points in each ball, itself included
+    pairs = []
+    with np.errstate(invalid="ignore"):  # NaN (no point) holds nothing
+        for k in steps:
+            a, b = slice(0, size - k), slice(k, size)
+            d2 = np.square(x[a] - x[b])
+            d2 += np.square(y[a] - y[b])
+            d2 += np.square(z[a] - z[b])
+            a_holds = d2 <= r2[a]  # b lies in a's ball
+            b_holds = d2 <= r2[b]
+            counts[a] += a_holds
+            counts[b] += b_holds
+            pairs.append((a, b, d2, a_holds, b_holds))
+    core = ok & (counts >= min_samples)
+    if not core.any():
+        return out
+    ii: list[np.ndarray] = []
+    jj: list[np.ndarray] = []
+    best = np.full(size, np.inf, dtype=np.float32)  # a border pixel's nearest core holding it
+    owner = np.full(size, -1, dtype=np.int64)
+    for a, b, d2, a_holds, b_holds in pairs:
+        ca, cb = core[a], core[b]
+        joined = np.flatnonzero(ca & cb & (a_holds | b_holds))
+        ii.append(idx[a][joined])
+        jj.append(idx[b][joined])
+        # a border pixel in a core pixel's ball, nearer than any so far
+        # (ties to the earlier core pixel in raster order)
+        for mine, other, holds, other_core, own_core in (
+            (b, a, a_holds, ca, cb),
+            (a, b, b_holds, cb, ca),
+        ):
+            cand = np.flatnonzero(holds & other_core & ~own_core)
+            if cand.size == 0:
+                continue
+            at = cand + mine.start
+            dist = d2[cand]
+            theirs = idx[cand + other.start]
+            better = (dist < best[at]) | ((dist == best[at]) & (theirs < owner[at]))
+            best[at[better]] = dist[better]
+            owner[at[better]] = theirs[better]
+    i, j = np.concatenate(ii), np.concatenate(jj)
+    graph = csr_matrix((np.ones(i.size, dtype=np.int8), (i, j)), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    labels = np.full(n, -1, dtype=np.int64)
+    core_flat, owner_flat = core[ok], owner[ok]
+    labels[core_flat] = comp[core_flat]
+    border = owner_flat >= 0
+    labels[border] = labels[owner_flat[border]]
+    out[valid] = _by_first_appearance(labels)
     return out
 
 

@@ -26,12 +26,19 @@ import socket
 from collections import Counter
 from dataclasses import dataclass, replace
 from types import TracebackType
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
-from .cloud import cluster_depth_adaptive, flat_cloud, remove_statistical_outliers
+from .cloud import (
+    cluster_depth_adaptive,
+    cluster_grid,
+    flat_cloud,
+    grid_stride,
+    organized_cloud,
+    remove_statistical_outliers,
+)
 from .scans import LaserScan
 
 Vec3 = tuple[float, float, float]
@@ -55,8 +62,14 @@ class ObstacleParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
+    # grid: DBSCAN over the depth image's own neighbours (cluster_grid), every
+    # grid_stride(downsample_fraction)-th pixel, a few ms a frame; cloud: over
+    # a random downsample_fraction of the points with a k-d tree after the
+    # statistical outlier removal, ten times that (obstacles_from_depth)
+    clustering: Literal["grid", "cloud"] = "grid"
+    grid_reach: Annotated[int, Field(ge=1, le=8)] = 2  # grid: the window's half width
     downsample_fraction: float = 0.1  # share of the valid pixels clustered
-    outlier_k: Annotated[int, Field(ge=1, le=1000)] = 16
+    outlier_k: Annotated[int, Field(ge=1, le=1000)] = 16  # cloud only, as the two below
     outlier_std_ratio: float = 2.0
     # divide the outlier statistic by depth, so a far (sparser) surface is
     # not taken for noise next to a dense near one: see remove_statistical_outliers
@@ -141,9 +154,13 @@ class Obstacle:
         }
 
 
-def _obstacle(pts: np.ndarray) -> Obstacle:
+def _obstacle(pts: np.ndarray, footprint: tuple[float, float] = (0.0, 0.0)) -> Obstacle:
+    """``footprint``: the x and y size per metre of depth that each point
+    stands for beyond itself (a grid sample's block), added to the extent."""
     x, y, z = (float(c) for c in pts.mean(axis=0))
     lo, hi = pts.min(axis=0), pts.max(axis=0)
+    hi[0] += footprint[0] * z
+    hi[1] += footprint[1] * z
     return Obstacle(
         id=-1,
         centroid=(x, y, z),
@@ -183,13 +200,23 @@ def find_obstacles(points: np.ndarray, params: ObstacleParams | None = None) -> 
     labels = cluster_depth_adaptive(
         pts, eps0_m=p.eps0_m, eps_per_m=p.eps_per_m, min_samples=p.min_samples
     )
+    return _clusters(pts, labels, p.min_points)
+
+
+def _clusters(
+    pts: np.ndarray,
+    labels: np.ndarray,
+    min_points: int,
+    footprint: tuple[float, float] = (0.0, 0.0),
+) -> list[Obstacle]:
+    """The obstacles of labelled points (-1: none), nearest first."""
     clustered = labels >= 0
     if not clustered.any():
         return []
     lab = labels[clustered]
     by = np.argsort(lab, kind="stable")
     groups = np.split(pts[clustered][by].astype(np.float64), np.flatnonzero(np.diff(lab[by])) + 1)
-    found = [_obstacle(g) for g in groups if len(g) >= p.min_points]
+    found = [_obstacle(g, footprint) for g in groups if len(g) >= min_points]
     found.sort(key=lambda o: (o.range_m, o.centroid_range_m))
     return found
 
@@ -204,10 +231,40 @@ def obstacles_from_depth(
     *,
     seed: int = 0,
 ) -> list[Obstacle]:
-    """:func:`flat_cloud` at ``downsample_fraction`` then :func:`find_obstacles`."""
+    """The obstacles of a depth image (intrinsics of its pixel grid), nearest first.
+
+    ``clustering: grid`` (the default): every ``grid_stride(downsample_fraction)``-th
+    row and column (each block's centre pixel), points outside the range
+    limits dropped, then
+    :func:`cluster_grid` (DBSCAN with the same radius, its neighbours cut to
+    the image window ``grid_reach`` pixels of that grid around each point).
+    Isolated mismatches are noise to DBSCAN already, so no outlier removal
+    runs. ``cloud``: :func:`flat_cloud` at ``downsample_fraction`` (``seed``)
+    then :func:`find_obstacles`. On the simulated UAV frame (752 x 240,
+    18k points) grid takes 9 ms a frame against 110 ms for cloud on a busy
+    2-core machine, so a rig's obstacles keep up with its pairs.
+    """
     p = params or ObstacleParams()
-    pts = flat_cloud(depth, fx, fy, cx, cy, fraction=p.downsample_fraction, seed=seed)
-    return find_obstacles(pts, p)
+    if p.clustering == "cloud":
+        pts = flat_cloud(depth, fx, fy, cx, cy, fraction=p.downsample_fraction, seed=seed)
+        return find_obstacles(pts, p)
+    # the centre pixel of each s x s block, which the sample then stands for
+    s = grid_stride(p.downsample_fraction)
+    o = s // 2
+    grid = organized_cloud(depth[o::s, o::s], fx / s, fy / s, (cx - o) / s, (cy - o) / s)
+    dist = np.sqrt(np.square(grid).sum(axis=2))
+    with np.errstate(invalid="ignore"):
+        out = dist < p.range_min_m
+        if p.range_max_m is not None:
+            out |= dist > p.range_max_m
+    grid[out] = np.nan
+    labels = cluster_grid(
+        grid, eps0_m=p.eps0_m, eps_per_m=p.eps_per_m, min_samples=p.min_samples, reach=p.grid_reach
+    )
+    # each sample stands for its block, so an extent spans one block more
+    # than the samples' centres do (the pixels' own extent, to a pixel)
+    footprint = ((s - 1) / fx, (s - 1) / fy)
+    return _clusters(grid.reshape(-1, 3), labels.ravel(), p.min_points, footprint)
 
 
 @dataclass

@@ -131,7 +131,7 @@ class ManagedRig:
     LATENCY_WINDOW = 512
     RECTIFICATION_CHECK_S = 10.0
     OBSTACLE_DEMAND_S = 10.0  # on-request clustering runs this long after the last request
-    OBSTACLE_ON_REQUEST_PAUSE = 3.0  # idle this many times a clustering's duration
+    OBSTACLE_ON_REQUEST_PAUSE = 1.0  # idle this many times a clustering's duration
     JOIN_S = 5.0
     MIN_INLIERS = 12  # feature matches a rectification figure needs
 
@@ -822,8 +822,9 @@ class ManagedRig:
             self._spawn("obstacles", step, lambda: 0.0, on_end=close)
         else:
             # clients are waiting: normal priority (at the lowest it starves while
-            # the workers keep the cores busy), but idle 3/4 of the time so it
-            # takes at most a quarter of one core from the rig
+            # the workers keep the cores busy), but idle as long as it worked, so
+            # it takes at most half a core from the rig (a grid clustering takes
+            # 10-15 ms, so it keeps up with 20 pairs/s at a fifth of a core)
             self._spawn("obstacles", step, lambda: pause[0], lowest=False, on_end=close)
 
     def obstacle_report(self, timeout_s: float) -> ObstacleReport | None:

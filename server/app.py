@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import re
+import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from importlib.resources import files
@@ -40,6 +41,14 @@ from .streams import StreamHub
 
 log = logging.getLogger(__name__)
 
+# How long a thread may hold the GIL while another waits for it (Python's
+# default: 5 ms). The rig's threads spend their time in numpy and OpenCV
+# calls, each of which gives the GIL up and must take it back; while the
+# event loop runs Python for many clients, each taking back waited up to the
+# whole interval, so a clustering of 10 ms took 17-36 ms (p50-p99) beside a
+# loop 40 % busy, and the rig's p99 rose from 68 to 91 ms; at 1 ms, 15-30 ms
+# and 76 ms. Without the loop busy it changed nothing measurable (68 -> 63 ms).
+SWITCH_INTERVAL_S = 0.001
 DOCS_ASSETS = "/docs-assets"  # where the vendored Swagger UI and ReDoc files are served
 
 
@@ -51,6 +60,7 @@ def create_app(config: ConfigFile | None = None, config_path: Path | None = None
     service = config.service
     token = load_token(service.token)
     tune_malloc()  # before the rigs' threads: bounded arenas, big buffers given back
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     manager = RigManager(config, config_path)
     metrics = RigMetrics(manager)
     encoder = EncodeCache()

@@ -195,7 +195,7 @@ async def obstacles(
     """With ``obstacles: {enabled: true}`` the rig's obstacle thread result
     (obstacles that persisted ``persist_frames`` pairs, stable ids); otherwise
     the rig clusters its newest pair in a thread of its own while clients ask,
-    at most a quarter of a core and at most once per pair whatever the number
+    at most half a core and at most once per pair whatever the number
     of clients, unfiltered. Sequence numbers here are the report's pair's."""
     report = await obstacle_report(rig, wait, after, timeout_s, shutdown)
     latest = rig.latest

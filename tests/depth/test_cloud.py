@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 from rigsync.depth.cloud import (
     cluster_depth_adaptive,
+    cluster_grid,
     flat_cloud,
+    grid_stride,
     organized_cloud,
     remove_statistical_outliers,
 )
@@ -147,12 +149,17 @@ def test_depth_scaled_outlier_statistic_keeps_far_surfaces() -> None:
 # --- clustering --------------------------------------------------------------
 
 
-def brute_force_dbscan(pts: np.ndarray, eps0: float, k: float, min_samples: int) -> np.ndarray:
-    """The definition, O(n²): the reference for the fast version."""
+def brute_force_dbscan(
+    pts: np.ndarray, eps0: float, k: float, min_samples: int, allowed: np.ndarray | None = None
+) -> np.ndarray:
+    """The definition, O(n²): the reference for the fast versions. ``allowed``
+    (n, n): the pairs that may be neighbours at all (all when None)."""
     n = len(pts)
     r = eps0 + k * np.maximum(pts[:, 2], 0)
     dist = np.linalg.norm(pts[:, None] - pts[None], axis=2)
     holds = dist <= r[:, None]  # row i's ball holds j
+    if allowed is not None:
+        holds &= allowed
     core = holds.sum(axis=1) >= min_samples
     adj = (holds | holds.T) & core[:, None] & core[None, :]
     labels = np.full(n, -1)
@@ -187,6 +194,73 @@ def test_dbscan_matches_the_definition(eps0: float, k: float, min_samples: int) 
     labels = cluster_depth_adaptive(pts, eps0_m=eps0, eps_per_m=k, min_samples=min_samples)
     np.testing.assert_array_equal(labels, brute_force_dbscan(pts, eps0, k, min_samples))
     assert labels.max() >= 1 and (labels == -1).any()  # the case is not trivial
+
+
+@pytest.mark.parametrize(
+    ("eps0", "k", "min_samples", "reach"),
+    [(0.05, 0.02, 8, 2), (0.2, 0.0, 4, 1), (0.05, 0.1, 5, 3), (0.1, 0.3, 3, 2)],
+)
+def test_grid_dbscan_matches_the_definition_within_the_window(
+    eps0: float, k: float, min_samples: int, reach: int
+) -> None:
+    """Random surfaces at several depths with holes and scattered outliers:
+    the labels are the definition's with neighbours cut to the window, in
+    raster order."""
+    rng = np.random.default_rng(int(eps0 * 100 + k * 1000 + min_samples + reach))
+    h, w, f = 20, 24, 60.0
+    patches = rng.choice([1.0, 2.5, 6.0], size=(h // 4, w // 4))  # 4 x 4 pixel surfaces
+    depth = np.kron(patches, np.ones((4, 4))) + rng.normal(0, 0.02, (h, w))
+    depth[rng.uniform(size=(h, w)) < 0.15] = np.nan  # holes
+    odd = rng.uniform(size=(h, w)) < 0.1
+    depth[odd] = rng.uniform(0.5, 8.0, int(odd.sum()))  # mismatches
+    grid = organized_cloud(depth, f, f, (w - 1) / 2, (h - 1) / 2)
+    labels = cluster_grid(grid, eps0_m=eps0, eps_per_m=k, min_samples=min_samples, reach=reach)
+
+    ok = np.isfinite(depth)
+    rows, cols = np.nonzero(ok)  # raster order
+    allowed = (np.abs(rows[:, None] - rows[None]) <= reach) & (
+        np.abs(cols[:, None] - cols[None]) <= reach
+    )
+    want = brute_force_dbscan(grid[ok].astype(np.float64), eps0, k, min_samples, allowed)
+    np.testing.assert_array_equal(labels[ok], want)
+    assert (labels[~ok] == -1).all()
+    assert labels.max() >= 1 and (labels[ok] == -1).any()  # the case is not trivial
+
+
+def test_grid_clustering_edge_cases() -> None:
+    empty = np.full((4, 5, 3), np.nan, dtype=np.float32)
+    assert (cluster_grid(empty) == -1).all()
+    assert cluster_grid(empty).shape == (4, 5)
+    one = organized_cloud(np.array([[np.nan, 2.0]], dtype=np.float32), F, F, 0, 0)
+    assert cluster_grid(one).tolist() == [[-1, -1]]
+    assert cluster_grid(one, min_samples=1).tolist() == [[-1, 0]]
+    with pytest.raises(ValueError, match=r"shape \(H, W, 3\)"):
+        cluster_grid(np.zeros((4, 3)))
+    with pytest.raises(ValueError, match="reach must be >= 1, got 0"):
+        cluster_grid(one, reach=0)
+    with pytest.raises(ValueError, match="eps_per_m must be >= 0, got -1"):
+        cluster_grid(one, eps_per_m=-1.0)
+    assert [grid_stride(f) for f in (1.0, 0.3, 0.25, 0.1, 0.01)] == [1, 2, 2, 3, 10]
+    with pytest.raises(ValueError, match=r"must be in \(0, 1\], got 1.5"):
+        grid_stride(1.5)
+
+
+def test_grid_clustering_parts_near_plates_and_keeps_the_far_wall_whole() -> None:
+    """The scene of the adaptive-radius test, every 3rd pixel: each plate is
+    one cluster of all its points, and the 0.2 m gap between the near plates
+    is kept even though only empty pixels lie between them."""
+    depth, boxes = two_near_one_far()
+    s = grid_stride(0.1)
+    grid = organized_cloud(depth[::s, ::s], F / s, F / s, CX / s, CY / s)
+    labels = cluster_grid(grid)
+    ok = np.isfinite(grid).all(axis=2)
+    pts, got = grid[ok], labels[ok]
+    seen = set()
+    for box in boxes.values():
+        mine = got[member(pts, box)]
+        assert mine.size > 100 and mine[0] >= 0 and (mine == mine[0]).all()
+        seen.add(int(mine[0]))
+    assert len(seen) == 3 and got.max() == 2
 
 
 def test_adaptive_radius_finds_near_and_far_where_a_fixed_one_fails() -> None:

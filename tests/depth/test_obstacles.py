@@ -23,7 +23,15 @@ from rigsync.depth.obstacles import (
 )
 from rigsync.depth.scans import LaserScan
 
-from tests.depth.test_cloud import CX, CY, F, H, W, add_patch  # one synthetic camera
+from tests.depth.test_cloud import (  # one synthetic camera and its scenes
+    CX,
+    CY,
+    F,
+    H,
+    W,
+    add_patch,
+    two_near_one_far,
+)
 
 # A plate up and to the left at 3 m, one down and to the right at 6 m.
 UP_LEFT = ((-1.2, -0.8), (-0.6, -0.2), 3.0)
@@ -85,8 +93,9 @@ def test_params_defaults_and_messages() -> None:
 # --- find_obstacles ----------------------------------------------------------
 
 
-def test_find_obstacles_geometry_signs_and_order() -> None:
-    found = obstacles_from_depth(scene(), F, F, CX, CY, ObstacleParams())
+@pytest.mark.parametrize("clustering", ["grid", "cloud"])
+def test_find_obstacles_geometry_signs_and_order(clustering: str) -> None:
+    found = obstacles_from_depth(scene(), F, F, CX, CY, ObstacleParams(clustering=clustering))
     assert len(found) == 2
     near, far = found
     assert near.range_m < far.range_m  # nearest first
@@ -105,11 +114,45 @@ def test_find_obstacles_geometry_signs_and_order() -> None:
     assert near.extent_m[:2] == pytest.approx((0.4, 0.4), abs=0.03)
     assert near.extent_m[2] < 0.05
     pixels = (0.4 * F / 3.0) ** 2
-    assert near.points == pytest.approx(0.1 * pixels, rel=0.1)
+    share = 0.1 if clustering == "cloud" else 1 / 9  # every 3rd row and column
+    assert near.points == pytest.approx(share * pixels, rel=0.1)
     assert far.bearing_deg < 0 and far.elevation_deg < 0
     assert far.centroid == pytest.approx((0.9, 0.4, 6.0), abs=0.03)
     assert far.extent_m[:2] == pytest.approx((0.8, 0.4), abs=0.05)
     assert near.id == far.id == -1
+
+
+def test_grid_and_cloud_agree_on_a_noisy_frame_and_keep_the_range_limits() -> None:
+    """Two plates 0.2 m apart at 2 m and a far wall, with depth noise growing
+    with z² and sprinkled mismatches: both methods find the same three
+    obstacles; the range limits drop whole ones."""
+    depth, boxes = two_near_one_far()
+    rng = np.random.default_rng(5)
+    odd = rng.uniform(size=depth.shape) < 0.002
+    depth[odd] = rng.uniform(0.5, 20.0, int(odd.sum())).astype(np.float32)
+    grid = obstacles_from_depth(depth, F, F, CX, CY, ObstacleParams())
+    cloud = obstacles_from_depth(depth, F, F, CX, CY, ObstacleParams(clustering="cloud"))
+    assert len(grid) == len(cloud) == 3
+
+    def by_place(found: list[Obstacle]) -> list[Obstacle]:  # the near two tie on range
+        return sorted(found, key=lambda o: (round(o.centroid[2]), o.centroid[0]))
+
+    for g, c in zip(by_place(grid), by_place(cloud), strict=True):
+        assert g.centroid == pytest.approx(c.centroid, abs=0.02 * c.centroid[2])
+        assert g.extent_m[:2] == pytest.approx(c.extent_m[:2], abs=0.03 * c.centroid[2])
+        assert g.range_m == pytest.approx(c.range_m, abs=0.02 * c.range_m)
+    (x0, x1), _, _ = boxes["left"]
+    assert sorted(o.centroid[0] for o in grid[:2]) == pytest.approx(
+        sorted([(x0 + x1) / 2, sum(boxes["right"][0]) / 2]), abs=0.03
+    )
+    near = obstacles_from_depth(depth, F, F, CX, CY, ObstacleParams(range_max_m=10.0))
+    assert [round(o.centroid[2]) for o in near] == [2, 2]
+    far = obstacles_from_depth(depth, F, F, CX, CY, ObstacleParams(range_min_m=10.0))
+    assert [round(o.centroid[2]) for o in far] == [15]
+    with pytest.raises(ValidationError, match="greater than or equal to 1"):
+        ObstacleParams(grid_reach=0)
+    with pytest.raises(ValidationError, match="'grid' or 'cloud'"):
+        ObstacleParams(clustering="kdtree")
 
 
 def test_small_clusters_and_range_limits() -> None:

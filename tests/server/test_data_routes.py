@@ -13,6 +13,7 @@ import importlib
 import io
 import itertools
 import json
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -24,7 +25,7 @@ import pytest
 from fastapi import FastAPI
 from rigsync.drivers.sim import code
 from rigsync.rig.managed import RigResult
-from rigsync.server.app import create_app
+from rigsync.server.app import SWITCH_INTERVAL_S, create_app
 from rigsync.server.encoding import EncodeCache, ply_bytes
 
 from tests.serving import serve
@@ -154,6 +155,12 @@ def stopped_app() -> Iterator[FastAPI]:
     cache = getattr(app.state, "encoder", None)
     if cache is not None:
         cache.close()
+
+
+def test_the_service_shortens_the_gil_switch_interval(stopped_app: FastAPI) -> None:
+    """The rig's numpy threads take the GIL back faster beside a busy loop."""
+    assert SWITCH_INTERVAL_S < 0.005  # Python's default
+    assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
 
 
 def ask(app: FastAPI, paths: list[str]) -> list[httpx.Response]:
