@@ -233,16 +233,16 @@ def obstacles_from_depth(
 ) -> list[Obstacle]:
     """The obstacles of a depth image (intrinsics of its pixel grid), nearest first.
 
-    ``clustering: grid`` (the default): every ``grid_stride(downsample_fraction)``-th
-    row and column (each block's centre pixel), points outside the range
-    limits dropped, then
-    :func:`cluster_grid` (DBSCAN with the same radius, its neighbours cut to
-    the image window ``grid_reach`` pixels of that grid around each point).
-    Isolated mismatches are noise to DBSCAN already, so no outlier removal
-    runs. ``cloud``: :func:`flat_cloud` at ``downsample_fraction`` (``seed``)
-    then :func:`find_obstacles`. On the simulated UAV frame (752 x 240,
-    18k points) grid takes 9 ms a frame against 110 ms for cloud on a busy
-    2-core machine, so a rig's obstacles keep up with its pairs.
+    ``clustering: grid`` (the default): the centre pixel of each block of
+    ``grid_stride(downsample_fraction)`` pixels square (3 at 0.1), points
+    outside the range limits dropped, then :func:`cluster_grid`: DBSCAN with
+    the same radius, its neighbours cut to ``grid_reach`` samples around
+    each point in the image. Isolated mismatches are noise to DBSCAN
+    already, so no outlier removal runs; extents count each sample's block.
+    ``cloud``: :func:`flat_cloud` at ``downsample_fraction`` (``seed``),
+    then :func:`find_obstacles`. On the simulated UAV frame (752 x 240, 97 %
+    valid) beside its running rig on 2 cores, grid took 8-15 ms a frame and
+    cloud 110 ms, so the rig's obstacles keep up with its 20 pairs/s.
     """
     p = params or ObstacleParams()
     if p.clustering == "cloud":
