@@ -408,36 +408,35 @@ def cluster_grid(
         return out
     ii: list[np.ndarray] = []
     jj: list[np.ndarray] = []
-    best = np.full(size, np.inf, dtype=np.float32)  # a border pixel's nearest core holding it
-    owner = np.full(size, -1, dtype=np.int64)
+    members: list[np.ndarray] = []  # (border pixel, core pixel whose ball holds it, distance²)
+    owners: list[np.ndarray] = []
+    dists: list[np.ndarray] = []
     for a, b, d2, a_holds, b_holds in pairs:
         ca, cb = core[a], core[b]
         joined = np.flatnonzero(ca & cb & (a_holds | b_holds))
-        ii.append(idx[a][joined])
-        jj.append(idx[b][joined])
-        # a border pixel in a core pixel's ball, nearer than any so far
-        # (ties to the earlier core pixel in raster order)
+        ii.append(joined + a.start)
+        jj.append(joined + b.start)
         for mine, other, holds, other_core, own_core in (
             (b, a, a_holds, ca, cb),
             (a, b, b_holds, cb, ca),
         ):
             cand = np.flatnonzero(holds & other_core & ~own_core)
-            if cand.size == 0:
-                continue
-            at = cand + mine.start
-            dist = d2[cand]
-            theirs = idx[cand + other.start]
-            better = (dist < best[at]) | ((dist == best[at]) & (theirs < owner[at]))
-            best[at[better]] = dist[better]
-            owner[at[better]] = theirs[better]
-    i, j = np.concatenate(ii), np.concatenate(jj)
+            members.append(cand + mine.start)
+            owners.append(cand + other.start)
+            dists.append(d2[cand])
+    i, j = idx[np.concatenate(ii)], idx[np.concatenate(jj)]
     graph = csr_matrix((np.ones(i.size, dtype=np.int8), (i, j)), shape=(n, n))
     _, comp = connected_components(graph, directed=False)
     labels = np.full(n, -1, dtype=np.int64)
-    core_flat, owner_flat = core[ok], owner[ok]
-    labels[core_flat] = comp[core_flat]
-    border = owner_flat >= 0
-    labels[border] = labels[owner_flat[border]]
+    core_n = core[ok]
+    labels[core_n] = comp[core_n]
+    member = np.concatenate(members)
+    if member.size:  # each border pixel joins the nearest core pixel, ties to the earlier
+        owner = np.concatenate(owners)
+        by = np.lexsort((owner, np.concatenate(dists), member))
+        _, first_of = np.unique(member[by], return_index=True)
+        pick = by[first_of]
+        labels[idx[member[pick]]] = labels[idx[owner[pick]]]
     out[valid] = _by_first_appearance(labels)
     return out
 
