@@ -181,7 +181,12 @@ def phase(
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--clients", type=int, default=20)
-    ap.add_argument("--seconds", type=float, default=10.0, help="measuring time of each phase")
+    ap.add_argument(
+        "--seconds",
+        type=float,
+        default=30.0,
+        help="measuring time of each phase (600 pairs: a p99 of 200 is their second worst)",
+    )
     ap.add_argument(
         "--endpoints",
         nargs="+",
