@@ -55,6 +55,12 @@ def test_pipeline_benchmark_reports_every_variant_and_the_rig_run() -> None:
     clusters = report["clustering"]
     assert (clusters["clusters"], positive(clusters["best_ms"])) == (3, True)
     assert clusters["points"] == pytest.approx(30_000, rel=0.01)
+    methods = clusters["obstacles_from_depth"]
+    assert set(methods) == {"grid", "cloud"}
+    # the frame's wall, block and post, whichever way they are clustered
+    assert all(m["obstacles"] == 3 and positive(m["median_ms"]) for m in methods.values())
+    ratio = methods["grid"]["median_ms"] / methods["cloud"]["median_ms"]
+    assert clusters["obstacles_grid_to_cloud"] == pytest.approx(ratio, abs=0.002)
     (rig,) = report["rig"]
     assert (rig["workers"], rig["strips"]) == (2, "auto")
     assert positive(rig["processed_per_s"]) and positive(rig["pairs_per_s"])
