@@ -31,7 +31,13 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 from rigsync.calibration.formats import atomic_write_bytes, atomic_write_text
-from rigsync.depth.cloud_eval import case_summary, evaluate_filters, sim_cloud_case
+from rigsync.depth.cloud_eval import (
+    case_summary,
+    evaluate_filters,
+    evaluate_grid,
+    sim_cloud_case,
+    sim_grid_case,
+)
 from rigsync.depth.evaluate import (
     Reference,
     Run,
@@ -763,7 +769,9 @@ def evaluate_cloud(
 ) -> None:
     """Object preservation and noise removal of the cloud filters (statistical,
     DBSCAN, depth-adaptive DBSCAN, OPTICS) on the sim scene with injected false
-    matches, as the underwater study's table VII."""
+    matches, as the underwater study's table VII; then the image-grid DBSCAN
+    that obstacles use, on the ROI's block centres with the same share of
+    them replaced by false matches."""
     if not 0.0 <= outliers < 1.0:
         raise fail(f"--outliers {outliers:g}: expected a share in [0, 1)")
     if not 0.0 < fraction <= 1.0:
@@ -780,8 +788,17 @@ def evaluate_cloud(
     )
     rows = evaluate_filters(case)
     summary = case_summary(case)
+    grid = evaluate_grid(
+        sim_grid_case(
+            pair,
+            outlier_share=outliers,
+            fraction=fraction,
+            seed=seed,
+            source=source,  # type: ignore[arg-type]
+        )
+    )
     if as_json:
-        print_json(_finite({"cloud": summary, "source": source, "filters": rows}))
+        print_json(_finite({"cloud": summary, "source": source, "filters": rows, "grid": grid}))
         return
     t = Table(
         title=escape(
@@ -800,6 +817,18 @@ def evaluate_cloud(
             _num(row["time_ms"], ".0f"),
             escape(", ".join(f"{k}={v}" for k, v in row["params"].items())),
         )
+    own = grid["cloud"]
+    t.add_row(
+        escape(grid["filter"]),
+        _pct(grid["object_preservation"]),
+        _pct(grid["noise_removal"]),
+        str(grid["kept"]),
+        _num(grid["time_ms"], ".0f"),
+        escape(
+            ", ".join(f"{k}={v}" for k, v in grid["params"].items())
+            + f"; its own cloud: {own['points']} samples, {own['injected']} replaced"
+        ),
+    )
     table_console().print(t)
 
 

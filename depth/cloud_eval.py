@@ -14,6 +14,11 @@ pixel), so an injected match that happens to land on a surface counts as on
 it, and a matcher error off it counts as noise.
 
 A clustering filter keeps the points it puts in a cluster (label >= 0).
+
+The image-grid clustering (:func:`depth.cloud.cluster_grid`, obstacles'
+default) needs the image layout, so it gets a case of its own
+(:func:`sim_grid_case`): the centre pixel of each block of the ROI, and the
+false matches replace samples, as a mismatch replaces a pixel's depth.
 """
 
 from __future__ import annotations
@@ -24,10 +29,20 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
+from rigsync.calibration.model import Rectification
 from scipy.spatial import cKDTree
 
-from .cloud import cluster_depth_adaptive, cluster_optics, flat_cloud, remove_statistical_outliers
+from .cloud import (
+    cluster_depth_adaptive,
+    cluster_grid,
+    cluster_optics,
+    flat_cloud,
+    grid_stride,
+    organized_cloud,
+    remove_statistical_outliers,
+)
 from .evaluate import SimPair
+from .obstacles import ObstacleParams
 from .params import MatcherParams, matcher_preset, uav_roi
 from .pipeline import Pipeline
 
@@ -78,29 +93,125 @@ def sim_cloud_case(
     if source not in ("truth", "matched"):
         raise ValueError(f"source: expected 'truth' or 'matched', got {source!r}")
     params = matcher or MatcherParams(**matcher_preset("uav"))
-    w, h = pair.calibration.image_size
-    x0, y0, rw, rh = uav_roi(w, h)
-    if source == "matched":
-        with Pipeline(pair.calibration, params, (x0, y0, rw, rh)) as pipe:
-            depth = pipe.process(*pair.capture()).depth_roi
-            r = pipe.rect
-    else:  # the exact depth: no matching, so no pipeline
-        r = pair.calibration.rectify()
-        depth = pair.truth_depth[y0 : y0 + rh, x0 : x0 + rw]
+    depth, r, (x0, y0, rw, rh) = _roi_depth(pair, source, params)
     fx, fy, cx, cy = r.fx, r.fy, r.cx - x0, r.cy - y0
     points = flat_cloud(depth, fx, fy, cx, cy, fraction=fraction, seed=seed)
     rng = np.random.default_rng(seed + 1)
     n_out = round(outlier_share * len(points))
     u = rng.uniform(0, rw, n_out)
     v = rng.uniform(0, rh, n_out)
-    d = rng.uniform(max(params.min_disparity, 1), params.max_disparity, n_out)
-    z = r.fx * r.baseline_m / (d + r.doffs)
+    z = _fake_depth(rng, n_out, params, r)
     fake = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1).astype(np.float32)
     truth = flat_cloud(pair.truth_depth, r.fx, r.fy, r.cx, r.cy, fraction=1.0)
     cloud = np.concatenate([points, fake])
     injected = np.zeros(len(cloud), dtype=bool)
     injected[len(points) :] = True
     return CloudCase(cloud, surface_distance(cloud, truth), injected)
+
+
+def _roi_depth(
+    pair: SimPair, source: str, params: MatcherParams
+) -> tuple[np.ndarray, Rectification, tuple[int, int, int, int]]:
+    """The depth of the sim pair's UAV ROI (exact, or the pipeline's), its
+    rectification and the ROI."""
+    w, h = pair.calibration.image_size
+    roi = uav_roi(w, h)
+    x0, y0, rw, rh = roi
+    if source == "matched":
+        with Pipeline(pair.calibration, params, roi) as pipe:
+            return pipe.process(*pair.capture()).depth_roi, pipe.rect, roi
+    # the exact depth: no matching, so no pipeline
+    return pair.truth_depth[y0 : y0 + rh, x0 : x0 + rw], pair.calibration.rectify(), roi
+
+
+def _fake_depth(
+    rng: np.random.Generator, n: int, params: MatcherParams, r: Rectification
+) -> np.ndarray:
+    """Depths of ``n`` false matches: a random disparity in the search range."""
+    d = rng.uniform(max(params.min_disparity, 1), params.max_disparity, n)
+    return r.fx * r.baseline_m / (d + r.doffs)
+
+
+@dataclass
+class GridCase:
+    """The ROI's block-centre samples as an organized cloud (H, W, 3), NaN
+    where none, each sample's distance to the true surface, which samples
+    were replaced by false matches, and the grid step in pixels."""
+
+    grid: np.ndarray
+    surface_dist_m: np.ndarray
+    injected: np.ndarray
+    stride: int
+
+
+def sim_grid_case(
+    pair: SimPair,
+    *,
+    outlier_share: float = 0.05,
+    fraction: float = 0.1,
+    seed: int = 0,
+    source: Literal["truth", "matched"] = "truth",
+    matcher: MatcherParams | None = None,
+) -> GridCase:
+    """The sim pair's UAV ROI sampled as obstacles sample it (the centre of
+    each block ``grid_stride(fraction)`` pixels square), with
+    ``round(outlier_share · n)`` of its ``n`` valid samples given a random
+    disparity in the search range (:func:`sim_cloud_case` says why)."""
+    if not 0.0 <= outlier_share < 1.0:
+        raise ValueError(f"outlier_share must be in [0, 1), got {outlier_share:g}")
+    params = matcher or MatcherParams(**matcher_preset("uav"))
+    depth, r, (x0, y0, _, _) = _roi_depth(pair, source, params)
+    s = grid_stride(fraction)
+    o = s // 2
+    sub = np.array(depth[o::s, o::s], dtype=np.float32)
+    rng = np.random.default_rng(seed + 1)
+    valid = np.flatnonzero(np.isfinite(sub))
+    hit = rng.choice(valid, size=round(outlier_share * valid.size), replace=False)
+    sub.flat[hit] = _fake_depth(rng, hit.size, params, r)
+    injected = np.zeros(sub.shape, dtype=bool)
+    injected.flat[hit] = True
+    grid = organized_cloud(sub, r.fx / s, r.fy / s, (r.cx - x0 - o) / s, (r.cy - y0 - o) / s)
+    truth = flat_cloud(pair.truth_depth, r.fx, r.fy, r.cx, r.cy, fraction=1.0)
+    ok = np.isfinite(grid).all(axis=2)
+    dist = np.full(sub.shape, np.inf)
+    dist[ok] = surface_distance(grid[ok], truth)
+    return GridCase(grid, dist, injected, s)
+
+
+def evaluate_grid(case: GridCase) -> dict[str, Any]:
+    """The row of the image-grid depth-adaptive DBSCAN (obstacles' defaults)
+    on its own case, as :func:`evaluate_filters` makes them, plus that case's
+    summary (``cloud``)."""
+    o = ObstacleParams()
+    params: dict[str, Any] = {
+        "eps0_m": o.eps0_m,
+        "eps_per_m": o.eps_per_m,
+        "min_samples": o.min_samples,
+        "reach": o.grid_reach,
+    }
+    t0 = time.perf_counter()
+    labels = cluster_grid(case.grid, **params)
+    ms = (time.perf_counter() - t0) * 1e3
+    ok = np.isfinite(case.grid).all(axis=2)
+    on = case.surface_dist_m[ok] <= SURFACE_M
+    keep = labels[ok] >= 0
+    kept_on, removed_off = preservation_and_removal(keep, on)
+    return {
+        "filter": "depth-adaptive dbscan, image grid",
+        "params": {**params, "stride": case.stride},
+        "object_preservation": kept_on,
+        "noise_removal": removed_off,
+        "kept": int(np.count_nonzero(keep)),
+        "time_ms": ms,
+        "cloud": {
+            "points": int(ok.sum()),
+            "on_surface": int(on.sum()),
+            "off_surface": int((~on).sum()),
+            "injected": int(case.injected.sum()),
+            "injected_off_surface": int((case.injected[ok] & ~on).sum()),
+            "surface_m": SURFACE_M,
+        },
+    }
 
 
 def preservation_and_removal(keep: np.ndarray, on_surface: np.ndarray) -> tuple[float, float]:

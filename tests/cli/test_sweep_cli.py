@@ -265,9 +265,15 @@ def test_evaluate_cloud_json_and_table() -> None:
         assert 0.0 <= r["object_preservation"] <= 1.0 and 0.0 <= r["noise_removal"] <= 1.0
     assert rows["depth-adaptive dbscan"]["object_preservation"] > 0.97
     assert rows["depth-adaptive dbscan"]["noise_removal"] > 0.9
+    grid = doc["grid"]  # every 2nd pixel at 0.4, a twentieth of its samples replaced
+    assert grid["params"]["stride"] == 2 and grid["filter"] == "depth-adaptive dbscan, image grid"
+    assert grid["cloud"]["injected"] == round(0.05 * grid["cloud"]["points"])
+    assert grid["object_preservation"] > 0.97 and grid["noise_removal"] > 0.9
+    assert grid["kept"] <= grid["cloud"]["points"] - grid["cloud"]["injected_off_surface"] * 0.9
     table = runner.invoke(APP, ["evaluate-cloud", *size[:4], "--fraction", "0.05"])
     assert table.exit_code == 0, table.output
     assert "depth-adaptive dbscan" in table.output and "noise removal" in table.output
+    assert "image grid" in table.output
     bad = runner.invoke(APP, ["evaluate-cloud", "--outliers", "1.5"])
     assert bad.exit_code == 2 and "--outliers 1.5: expected a share in [0, 1)" in bad.output
 
