@@ -13,8 +13,10 @@ from rigsync.depth.cloud_eval import (
     CloudCase,
     case_summary,
     evaluate_filters,
+    evaluate_grid,
     preservation_and_removal,
     sim_cloud_case,
+    sim_grid_case,
     surface_distance,
 )
 from rigsync.depth.evaluate import render_sim
@@ -186,3 +188,20 @@ def test_sim_cloud_case_injects_false_matches_off_the_surface() -> None:
     rows = {r["filter"]: r for r in evaluate_filters(case)}
     assert rows["depth-adaptive dbscan"]["object_preservation"] > 0.97
     assert rows["depth-adaptive dbscan"]["noise_removal"] > 0.9
+
+
+@pytest.mark.slow
+def test_sim_grid_case_replaces_block_centres_with_false_matches() -> None:
+    pair = render_sim(376, 240)
+    case = sim_grid_case(pair, outlier_share=0.1, fraction=0.25, seed=2)
+    assert case.stride == 2 and case.grid.shape == (60, 188, 3)  # the ROI's 120 x 376, halved
+    ok = np.isfinite(case.grid).all(axis=2)
+    genuine = ok & ~case.injected
+    assert case.injected.sum() == round(0.1 * ok.sum()) and (ok | ~case.injected).all()
+    assert (case.surface_dist_m[genuine] <= 1e-3).all()  # block centres of the exact depth
+    assert (case.surface_dist_m[case.injected] > SURFACE_M).mean() > 0.9
+    row = evaluate_grid(case)
+    assert row["cloud"]["injected"] == case.injected.sum()
+    assert row["object_preservation"] > 0.97 and row["noise_removal"] > 0.9
+    with pytest.raises(ValueError, match=r"outlier_share must be in \[0, 1\), got 1"):
+        sim_grid_case(pair, outlier_share=1.0)
