@@ -186,6 +186,8 @@ def serve(
             host=host,
             port=port,
             log_level=level,
+            # http and loop left to "auto": httptools and uvloop, both dependencies
+            # (the server's CPU under 120 requests/s fell by 0.08-0.15 cores)
             ws=WS_PROTOCOL or "auto",
             # declined: a deflate context per client compressed every message once per
             # client (50 clients: 0.7 of the event loop's time, the rig's scans 330 ms late)
