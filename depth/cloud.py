@@ -251,37 +251,7 @@ def cluster_depth_adaptive(
         return labels
     radii = eps0_m + eps_per_m * np.maximum(pts[:, 2], 0.0)
     order, i, j, d = _neighbour_pairs(pts, radii, eps0_m, eps_per_m)
-    # from here on every index is into pts[order]; ties go to the earlier input point
-    labels = _dbscan(n, i, j, d, radii[order], min_samples, order)
-    out = np.full(n, -1, dtype=np.int64)
-    out[order] = labels
-    return _by_first_appearance(out)
-
-
-def _check_radius(eps0_m: float, eps_per_m: float, min_samples: int) -> None:
-    if eps0_m <= 0:
-        raise ValueError(f"eps0_m must be > 0, got {eps0_m:g}")
-    if eps_per_m < 0:
-        raise ValueError(f"eps_per_m must be >= 0, got {eps_per_m:g}")
-    if min_samples < 1:
-        raise ValueError(f"min_samples must be >= 1, got {min_samples}")
-
-
-def _dbscan(
-    n: int,
-    i: np.ndarray,
-    j: np.ndarray,
-    d: np.ndarray,
-    radii: np.ndarray,
-    min_samples: int,
-    rank: np.ndarray,
-) -> np.ndarray:
-    """DBSCAN labels (-1 = noise, clusters numbered arbitrarily) of ``n``
-    points from their candidate pairs: each unordered pair ``(i, j)`` at
-    distance ``d`` once, every pair with ``d <= max(r_i, r_j)`` among them.
-    A border point within the balls of several core points joins the
-    nearest, ties to the one of the smallest ``rank``."""
-    labels = np.full(n, -1, dtype=np.int64)
+    radii = radii[order]  # from here on every index is into pts[order]
     i_holds = d <= radii[i]  # j lies in i's ball
     j_holds = d <= radii[j]
     counts = 1 + np.bincount(i[i_holds], minlength=n) + np.bincount(j[j_holds], minlength=n)
@@ -302,11 +272,22 @@ def _dbscan(
     member = np.concatenate([j[a], i[b]])
     if member.size:
         dist = np.concatenate([d[a], d[b]])
-        by = np.lexsort((rank[owner], dist, member))  # per border point, the nearest core
+        by = np.lexsort((order[owner], dist, member))  # per border point, the nearest core
         _, first_of = np.unique(member[by], return_index=True)
         pick = by[first_of]
         labels[member[pick]] = labels[owner[pick]]
-    return labels
+    out = np.full(n, -1, dtype=np.int64)
+    out[order] = labels
+    return _by_first_appearance(out)
+
+
+def _check_radius(eps0_m: float, eps_per_m: float, min_samples: int) -> None:
+    if eps0_m <= 0:
+        raise ValueError(f"eps0_m must be > 0, got {eps0_m:g}")
+    if eps_per_m < 0:
+        raise ValueError(f"eps_per_m must be >= 0, got {eps_per_m:g}")
+    if min_samples < 1:
+        raise ValueError(f"min_samples must be >= 1, got {min_samples}")
 
 
 def _by_first_appearance(labels: np.ndarray) -> np.ndarray:
