@@ -312,6 +312,20 @@ def grid_stride(fraction: float) -> int:
     return max(1, round(fraction**-0.5))
 
 
+def block_centres(
+    depth: np.ndarray, fx: float, fy: float, cx: float, cy: float, stride: int
+) -> np.ndarray:
+    """The organized cloud (:func:`organized_cloud`) of the centre pixel of
+    each ``stride`` x ``stride`` block of ``depth``: ``organized_cloud(depth,
+    ...)[o::stride, o::stride]`` with ``o = stride // 2``, without the
+    points in between. Each sample then stands for its block."""
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    o = stride // 2
+    s = float(stride)
+    return organized_cloud(depth[o::stride, o::stride], fx / s, fy / s, (cx - o) / s, (cy - o) / s)
+
+
 def cluster_grid(
     grid: np.ndarray,
     *,
@@ -336,7 +350,8 @@ def cluster_grid(
     milliseconds, where the cloud's search over 10 % of the pixels took
     50-80 ms. What it gives up: two points farther apart in the image than
     ``reach`` grid steps are never neighbours, so a gap of ``reach`` or more
-    empty pixels splits a surface that a radius in space would bridge
+    empty samples (``reach·stride`` pixels, for :func:`block_centres`) splits
+    a surface that a radius in space would bridge
     (:func:`depth.refine.fill_rows` closes the short row gaps first).
     """
     _check_radius(eps0_m, eps_per_m, min_samples)

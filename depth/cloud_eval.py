@@ -33,12 +33,12 @@ from rigsync.calibration.model import Rectification
 from scipy.spatial import cKDTree
 
 from .cloud import (
+    block_centres,
     cluster_depth_adaptive,
     cluster_grid,
     cluster_optics,
     flat_cloud,
     grid_stride,
-    organized_cloud,
     remove_statistical_outliers,
 )
 from .evaluate import SimPair
@@ -162,18 +162,18 @@ def sim_grid_case(
     params = matcher or MatcherParams(**matcher_preset("uav"))
     depth, r, (x0, y0, _, _) = _roi_depth(pair, source, params)
     s = grid_stride(fraction)
-    o = s // 2
-    sub = np.array(depth[o::s, o::s], dtype=np.float32)
+    depth = np.array(depth, dtype=np.float32)  # a copy: the false matches go in
+    sampled = depth[s // 2 :: s, s // 2 :: s]  # the pixels block_centres takes (a view)
     rng = np.random.default_rng(seed + 1)
-    valid = np.flatnonzero(np.isfinite(sub))
+    valid = np.flatnonzero(np.isfinite(sampled))
     hit = rng.choice(valid, size=round(outlier_share * valid.size), replace=False)
-    sub.flat[hit] = _fake_depth(rng, hit.size, params, r)
-    injected = np.zeros(sub.shape, dtype=bool)
+    sampled.flat[hit] = _fake_depth(rng, hit.size, params, r)
+    injected = np.zeros(sampled.shape, dtype=bool)
     injected.flat[hit] = True
-    grid = organized_cloud(sub, r.fx / s, r.fy / s, (r.cx - x0 - o) / s, (r.cy - y0 - o) / s)
+    grid = block_centres(depth, r.fx, r.fy, r.cx - x0, r.cy - y0, s)
     truth = flat_cloud(pair.truth_depth, r.fx, r.fy, r.cx, r.cy, fraction=1.0)
     ok = np.isfinite(grid).all(axis=2)
-    dist = np.full(sub.shape, np.inf)
+    dist = np.full(sampled.shape, np.inf)
     dist[ok] = surface_distance(grid[ok], truth)
     return GridCase(grid, dist, injected, s)
 

@@ -32,11 +32,11 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from .cloud import (
+    block_centres,
     cluster_depth_adaptive,
     cluster_grid,
     flat_cloud,
     grid_stride,
-    organized_cloud,
     remove_statistical_outliers,
 )
 from .scans import LaserScan
@@ -67,8 +67,11 @@ class ObstacleParams(BaseModel):
     # a random downsample_fraction of the points with a k-d tree after the
     # statistical outlier removal, ten times that (obstacles_from_depth)
     clustering: Literal["grid", "cloud"] = "grid"
-    grid_reach: Annotated[int, Field(ge=1, le=8)] = 2  # grid: the window's half width
-    downsample_fraction: float = 0.1  # share of the valid pixels clustered
+    # grid: the window's half width in samples; its memory grows with its area
+    grid_reach: Annotated[int, Field(ge=1, le=4)] = 2
+    # cloud: the share of the valid pixels clustered; grid: about the share of
+    # all pixels sampled (every grid_stride(fraction)-th row and column)
+    downsample_fraction: float = 0.1
     outlier_k: Annotated[int, Field(ge=1, le=1000)] = 16  # cloud only, as the two below
     outlier_std_ratio: float = 2.0
     # divide the outlier statistic by depth, so a far (sparser) surface is
@@ -248,10 +251,8 @@ def obstacles_from_depth(
     if p.clustering == "cloud":
         pts = flat_cloud(depth, fx, fy, cx, cy, fraction=p.downsample_fraction, seed=seed)
         return find_obstacles(pts, p)
-    # the centre pixel of each s x s block, which the sample then stands for
     s = grid_stride(p.downsample_fraction)
-    o = s // 2
-    grid = organized_cloud(depth[o::s, o::s], fx / s, fy / s, (cx - o) / s, (cy - o) / s)
+    grid = block_centres(depth, fx, fy, cx, cy, s)
     dist = np.sqrt(np.square(grid).sum(axis=2))
     with np.errstate(invalid="ignore"):
         out = dist < p.range_min_m

@@ -32,7 +32,7 @@ from .cloud import flat_cloud, organized_cloud
 from .cores import CoreShare
 from .depth import clamp_range, disparity_to_depth
 from .matcher import Matcher, Roi
-from .obstacles import Obstacle, ObstacleParams, obstacles_from_depth
+from .obstacles import Obstacle, ObstacleParams, find_obstacles, obstacles_from_depth
 from .params import (
     MatcherParams,
     ScanParams,
@@ -239,7 +239,11 @@ class Pipeline:
         if self.obstacle_params is not None:
             p = self.obstacle_params
             cloud = flat_cloud(z, r.fx, r.fy, r.cx - x, r.cy - y, fraction=p.downsample_fraction)
-            found = obstacles_from_depth(z, r.fx, r.fy, r.cx - x, r.cy - y, p)
+            found = (
+                find_obstacles(cloud, p)  # the same cloud obstacles_from_depth would make
+                if p.clustering == "cloud"
+                else obstacles_from_depth(z, r.fx, r.fy, r.cx - x, r.cy - y, p)
+            )
             t.append(time.perf_counter())
             stages += ("obstacles",)
         timings = stage_timings(stages, t)

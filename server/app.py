@@ -60,7 +60,6 @@ def create_app(config: ConfigFile | None = None, config_path: Path | None = None
     service = config.service
     token = load_token(service.token)
     tune_malloc()  # before the rigs' threads: bounded arenas, big buffers given back
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
     manager = RigManager(config, config_path)
     metrics = RigMetrics(manager)
     encoder = EncodeCache()
@@ -71,6 +70,8 @@ def create_app(config: ConfigFile | None = None, config_path: Path | None = None
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        interval = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)  # while the service runs (why: there)
         manager.start()
         metrics.start()
         try:
@@ -81,6 +82,7 @@ def create_app(config: ConfigFile | None = None, config_path: Path | None = None
             encoder.close()
             if foxglove is not None:
                 foxglove.close()
+            sys.setswitchinterval(interval)
 
     app = FastAPI(
         title="rigsync",

@@ -59,8 +59,8 @@ def test_pipeline_benchmark_reports_every_variant_and_the_rig_run() -> None:
     assert set(methods) == {"grid", "cloud"}
     # the frame's wall, block and post, whichever way they are clustered
     assert all(m["obstacles"] == 3 and positive(m["median_ms"]) for m in methods.values())
-    ratio = methods["grid"]["median_ms"] / methods["cloud"]["median_ms"]
-    assert clusters["obstacles_grid_to_cloud"] == pytest.approx(ratio, abs=0.002)
+    ratio = methods["grid"]["median_ms"] / methods["cloud"]["median_ms"]  # of 0.1 ms roundings
+    assert clusters["obstacles_grid_to_cloud"] == pytest.approx(ratio, rel=0.05, abs=0.002)
     (rig,) = report["rig"]
     assert (rig["workers"], rig["strips"]) == (2, "auto")
     assert positive(rig["processed_per_s"]) and positive(rig["pairs_per_s"])

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from rigsync.depth.cloud import (
+    block_centres,
     cluster_depth_adaptive,
     cluster_grid,
     flat_cloud,
@@ -225,6 +226,39 @@ def test_grid_dbscan_matches_the_definition_within_the_window(
     np.testing.assert_array_equal(labels[ok], want)
     assert (labels[~ok] == -1).all()
     assert labels.max() >= 1 and (labels[ok] == -1).any()  # the case is not trivial
+
+
+def test_grid_neighbours_never_wrap_across_the_image_edge() -> None:
+    """Three points at one place in space, at the end of row 0 and the start
+    of row 1 (and the end of row 2): flat neighbours in memory, two and
+    three columns apart in the image, so none are neighbours at reach 1."""
+    grid = np.full((3, 4, 3), np.nan, dtype=np.float32)
+    for r, c in ((0, 3), (1, 0), (2, 3)):
+        grid[r, c] = (0.0, 0.0, 1.0)
+    assert (cluster_grid(grid, min_samples=2, reach=1) == -1).all()
+    grid[1, 1] = grid[1, 0]  # a real neighbour: now a cluster of two
+    assert cluster_grid(grid, min_samples=2, reach=1).tolist()[1][:2] == [0, 0]
+
+
+def test_grid_border_point_between_two_cores_joins_the_earlier() -> None:
+    """The middle point lies in both outer points' balls at the same
+    distance; neither outer point holds the other, so they are two clusters
+    and the tie goes to the earlier one in raster order."""
+    grid = np.array([[(-0.1, 0.0, 0.2), (0.0, 0.0, 0.05), (0.1, 0.0, 0.2)]], dtype=np.float32)
+    labels = cluster_grid(grid, eps0_m=0.001, eps_per_m=1.0, min_samples=2, reach=1)
+    assert labels.tolist() == [[0, 0, 1]]
+
+
+@pytest.mark.parametrize("stride", [1, 2, 3, 4])
+def test_block_centres_are_the_centre_pixels_of_the_full_cloud(stride: int) -> None:
+    depth, _ = two_near_one_far()
+    full = organized_cloud(depth, F, F, CX, CY)
+    o = stride // 2
+    np.testing.assert_allclose(
+        block_centres(depth, F, F, CX, CY, stride), full[o::stride, o::stride], atol=1e-5
+    )
+    with pytest.raises(ValueError, match="stride must be >= 1, got 0"):
+        block_centres(depth, F, F, CX, CY, 0)
 
 
 def test_grid_clustering_edge_cases() -> None:

@@ -122,6 +122,20 @@ def test_find_obstacles_geometry_signs_and_order(clustering: str) -> None:
     assert near.id == far.id == -1
 
 
+def test_grid_extent_and_centroid_are_the_pixels_own() -> None:
+    """A plate whose edges fall on the 3-pixel blocks: its samples' blocks
+    cover exactly its pixels, so the extent is the pixels' centre-to-centre
+    span and the centroid their centre, to float rounding."""
+    z, (u0, u1), (v0, v1) = 3.0, (300, 360), (90, 150)  # multiples of 3
+    depth = np.full((H, W), np.nan, dtype=np.float32)
+    depth[v0:v1, u0:u1] = z
+    (plate,) = obstacles_from_depth(depth, F, F, CX, CY, ObstacleParams())
+    assert plate.extent_m[:2] == pytest.approx(((u1 - 1 - u0) * z / F, (v1 - 1 - v0) * z / F))
+    centre = (((u0 + u1 - 1) / 2 - CX) * z / F, ((v0 + v1 - 1) / 2 - CY) * z / F, z)
+    assert plate.centroid == pytest.approx(centre, abs=1e-5)
+    assert plate.points == (u1 - u0) * (v1 - v0) // 9
+
+
 def test_grid_and_cloud_agree_on_a_noisy_frame_and_keep_the_range_limits() -> None:
     """Two plates 0.2 m apart at 2 m and a far wall, with depth noise growing
     with z² and sprinkled mismatches: both methods find the same three

@@ -23,6 +23,7 @@ import httpx
 import numpy as np
 import pytest
 from fastapi import FastAPI
+from fastapi.testclient import TestClient
 from rigsync.drivers.sim import code
 from rigsync.rig.managed import RigResult
 from rigsync.server.app import SWITCH_INTERVAL_S, create_app
@@ -157,10 +158,15 @@ def stopped_app() -> Iterator[FastAPI]:
         cache.close()
 
 
-def test_the_service_shortens_the_gil_switch_interval(stopped_app: FastAPI) -> None:
-    """The rig's numpy threads take the GIL back faster beside a busy loop."""
-    assert SWITCH_INTERVAL_S < 0.005  # Python's default
-    assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
+def test_the_service_shortens_the_gil_switch_interval_while_it_runs() -> None:
+    """The rig's numpy threads take the GIL back faster beside a busy loop;
+    the process gets its own interval back when the service stops."""
+    before = sys.getswitchinterval()
+    assert before > SWITCH_INTERVAL_S  # Python's default is 5 ms
+    with TestClient(create_app()) as client:
+        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
+        assert client.get("/health").status_code == 200
+    assert sys.getswitchinterval() == before
 
 
 def ask(app: FastAPI, paths: list[str]) -> list[httpx.Response]:
