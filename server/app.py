@@ -71,7 +71,7 @@ def create_app(config: ConfigFile | None = None, config_path: Path | None = None
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         interval = sys.getswitchinterval()
-        sys.setswitchinterval(SWITCH_INTERVAL_S)  # while the service runs (why: there)
+        sys.setswitchinterval(SWITCH_INTERVAL_S)  # while the service runs: see its comment
         manager.start()
         metrics.start()
         try:
