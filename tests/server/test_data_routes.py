@@ -161,12 +161,16 @@ def stopped_app() -> Iterator[FastAPI]:
 def test_the_service_shortens_the_gil_switch_interval_while_it_runs() -> None:
     """The rig's numpy threads take the GIL back faster beside a busy loop;
     the process gets its own interval back when the service stops."""
-    before = sys.getswitchinterval()
-    assert before > SWITCH_INTERVAL_S  # Python's default is 5 ms
-    with TestClient(create_app()) as client:
-        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
-        assert client.get("/health").status_code == 200
-    assert sys.getswitchinterval() == before
+    previous = sys.getswitchinterval()  # 1 ms already while another test's service runs
+    sys.setswitchinterval(0.004)  # the process's own, for this test
+    try:
+        with TestClient(create_app()) as client:
+            assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
+            assert client.get("/health").status_code == 200
+        assert sys.getswitchinterval() == pytest.approx(0.004)
+    finally:
+        sys.setswitchinterval(previous)
+    assert SWITCH_INTERVAL_S < 0.004
 
 
 def ask(app: FastAPI, paths: list[str]) -> list[httpx.Response]:
