@@ -779,24 +779,16 @@ def evaluate_cloud(
     if source not in ("truth", "matched"):
         raise fail(f"--source {source!r}: expected truth or matched")
     pair = render_sim(width, height, _sim_config(sim_config), seed=seed)
-    case = sim_cloud_case(
-        pair,
-        outlier_share=outliers,
-        fraction=fraction,
-        seed=seed,
-        source=source,  # type: ignore[arg-type]
-    )
+    given: dict[str, Any] = {
+        "outlier_share": outliers,
+        "fraction": fraction,
+        "seed": seed,
+        "source": source,
+    }
+    case = sim_cloud_case(pair, **given)
     rows = evaluate_filters(case)
     summary = case_summary(case)
-    grid = evaluate_grid(
-        sim_grid_case(
-            pair,
-            outlier_share=outliers,
-            fraction=fraction,
-            seed=seed,
-            source=source,  # type: ignore[arg-type]
-        )
-    )
+    grid = evaluate_grid(sim_grid_case(pair, **given))
     if as_json:
         print_json(_finite({"cloud": summary, "source": source, "filters": rows, "grid": grid}))
         return
@@ -808,27 +800,19 @@ def evaluate_cloud(
     )
     for col in ("filter", "object preservation %", "noise removal %", "kept", "time ms", "params"):
         t.add_column(col, justify="left" if col in ("filter", "params") else "right")
-    for row in rows:
+    own = grid["cloud"]
+    for row in [*rows, grid]:
+        params = ", ".join(f"{k}={v}" for k, v in row["params"].items())
+        if row is grid:
+            params += f"; its own cloud: {own['points']} samples, {own['injected']} replaced"
         t.add_row(
             escape(row["filter"]),
             _pct(row["object_preservation"]),
             _pct(row["noise_removal"]),
             str(row["kept"]),
             _num(row["time_ms"], ".0f"),
-            escape(", ".join(f"{k}={v}" for k, v in row["params"].items())),
+            escape(params),
         )
-    own = grid["cloud"]
-    t.add_row(
-        escape(grid["filter"]),
-        _pct(grid["object_preservation"]),
-        _pct(grid["noise_removal"]),
-        str(grid["kept"]),
-        _num(grid["time_ms"], ".0f"),
-        escape(
-            ", ".join(f"{k}={v}" for k, v in grid["params"].items())
-            + f"; its own cloud: {own['points']} samples, {own['injected']} replaced"
-        ),
-    )
     table_console().print(t)
 
 

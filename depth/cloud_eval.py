@@ -88,11 +88,7 @@ def sim_cloud_case(
     the pipeline's depth (``matcher``, the sim rig's by default), whose own
     errors then count too: SGBM's sub-pixel bias puts most of the 12 m wall
     more than 0.1 m (0.06 px there) off its true depth."""
-    if not 0.0 <= outlier_share < 1.0:
-        raise ValueError(f"outlier_share must be in [0, 1), got {outlier_share:g}")
-    if source not in ("truth", "matched"):
-        raise ValueError(f"source: expected 'truth' or 'matched', got {source!r}")
-    params = matcher or MatcherParams(**matcher_preset("uav"))
+    params = _case_matcher(outlier_share, source, matcher)
     depth, r, (x0, y0, rw, rh) = _roi_depth(pair, source, params)
     fx, fy, cx, cy = r.fx, r.fy, r.cx - x0, r.cy - y0
     points = flat_cloud(depth, fx, fy, cx, cy, fraction=fraction, seed=seed)
@@ -107,6 +103,17 @@ def sim_cloud_case(
     injected = np.zeros(len(cloud), dtype=bool)
     injected[len(points) :] = True
     return CloudCase(cloud, surface_distance(cloud, truth), injected)
+
+
+def _case_matcher(
+    outlier_share: float, source: str, matcher: MatcherParams | None
+) -> MatcherParams:
+    """A case's arguments checked, and its matcher (the sim rig's by default)."""
+    if not 0.0 <= outlier_share < 1.0:
+        raise ValueError(f"outlier_share must be in [0, 1), got {outlier_share:g}")
+    if source not in ("truth", "matched"):
+        raise ValueError(f"source: expected 'truth' or 'matched', got {source!r}")
+    return matcher or MatcherParams(**matcher_preset("uav"))
 
 
 def _roi_depth(
@@ -157,9 +164,7 @@ def sim_grid_case(
     each block ``grid_stride(fraction)`` pixels square), with
     ``round(outlier_share · n)`` of its ``n`` valid samples given a random
     disparity in the search range (:func:`sim_cloud_case` says why)."""
-    if not 0.0 <= outlier_share < 1.0:
-        raise ValueError(f"outlier_share must be in [0, 1), got {outlier_share:g}")
-    params = matcher or MatcherParams(**matcher_preset("uav"))
+    params = _case_matcher(outlier_share, source, matcher)
     depth, r, (x0, y0, _, _) = _roi_depth(pair, source, params)
     s = grid_stride(fraction)
     depth = np.array(depth, dtype=np.float32)  # a copy: the false matches go in
@@ -193,9 +198,9 @@ def evaluate_grid(case: GridCase) -> dict[str, Any]:
     labels = cluster_grid(case.grid, **params)
     ms = (time.perf_counter() - t0) * 1e3
     ok = np.isfinite(case.grid).all(axis=2)
-    on = case.surface_dist_m[ok] <= SURFACE_M
+    samples = CloudCase(case.grid[ok], case.surface_dist_m[ok], case.injected[ok])
     keep = labels[ok] >= 0
-    kept_on, removed_off = preservation_and_removal(keep, on)
+    kept_on, removed_off = preservation_and_removal(keep, samples.on_surface)
     return {
         "filter": "depth-adaptive dbscan, image grid",
         "params": {**params, "stride": case.stride},
@@ -203,14 +208,7 @@ def evaluate_grid(case: GridCase) -> dict[str, Any]:
         "noise_removal": removed_off,
         "kept": int(np.count_nonzero(keep)),
         "time_ms": ms,
-        "cloud": {
-            "points": int(ok.sum()),
-            "on_surface": int(on.sum()),
-            "off_surface": int((~on).sum()),
-            "injected": int(case.injected.sum()),
-            "injected_off_surface": int((case.injected[ok] & ~on).sum()),
-            "surface_m": SURFACE_M,
-        },
+        "cloud": case_summary(samples),
     }
 
 

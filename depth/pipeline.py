@@ -140,9 +140,10 @@ class Pipeline:
         rig's band of rows for whatever size the images turn out to be;
         ``cores`` is how many cores the matcher may use at once (all by
         default), ``share`` the cores it competes for with other matchers
-        (:class:`depth.matcher.Matcher`); with ``obstacles`` each result carries its cloud and
-        obstacles (clustering costs 0.1-0.5 s, so a running rig does it in a
-        thread of its own instead)."""
+        (:class:`depth.matcher.Matcher`); with ``obstacles`` each result
+        carries its cloud and obstacles (clustering costs about 10 ms a
+        752x240 frame with ``clustering: grid`` and 0.1-0.5 s with ``cloud``;
+        a running rig does it in a thread of its own instead)."""
         self.matcher_params = matcher or MatcherParams()
         self.scan = scan or ScanParams()
         self.range_curve = range_curve
